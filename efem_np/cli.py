@@ -1,0 +1,188 @@
+"""The ``efem-np`` command line (also ``python -m efem_np``).
+
+Each subcommand is a pair: ``_add_<name>(subparsers)`` declares its arguments and
+``_cmd_<name>(args) -> int`` runs it. Heavy modules are imported inside the ``_cmd_`` functions, so
+``efem-np --help`` and ``efem-np info`` stay fast and work without Open3D or torch.
+
+Usage errors exit with code 2 and one line on stderr: argparse's own errors, and any `ValueError` or
+`FileNotFoundError` that a subcommand raises (the library's way of rejecting an input). Pass
+``--traceback`` to see the full traceback instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+__all__ = ["main"]
+
+PROG = "efem-np"
+
+
+class _Parser(argparse.ArgumentParser):
+    """An `argparse.ArgumentParser` whose usage errors are a single line on stderr (exit code 2)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def _one_line(exc: BaseException) -> str:
+    """The message of `exc` on one line (the lines of a multi-line message joined by spaces)."""
+    text = str(exc).strip() or type(exc).__name__
+    return " ".join(line.strip() for line in text.splitlines() if line.strip())
+
+
+# -- info ------------------------------------------------------------------------------------------
+
+def _add_info(subparsers) -> None:
+    p = subparsers.add_parser(
+        "info", help="show versions, CPU threads and the shipped priors",
+        description="Show the versions of efem_np, Python and the libraries it uses, the CPU "
+                    "threads available, and each shipped prior with its training card.")
+    p.set_defaults(func=_cmd_info)
+
+
+def _dist_version(*names: str) -> str | None:
+    """Installed version of the first of the distributions `names` that is installed."""
+    from importlib import metadata
+
+    for name in names:
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    return None
+
+
+def _fmt(value) -> str:
+    """A training-card value in a few characters: floats to 4 significant digits, lists joined."""
+    if isinstance(value, bool) or value is None:
+        return str(value)
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_fmt(v) for v in value) + "]"
+    return str(value)
+
+
+def _is_figure(value) -> bool:
+    """Whether a training-card value is a figure worth one ``key=value`` (not a nested table)."""
+    if isinstance(value, (list, tuple)):
+        return len(value) <= 6 and all(isinstance(v, (int, float, str)) for v in value)
+    return isinstance(value, (int, float, str, bool))
+
+
+def _card_lines(card) -> list[str]:
+    """The main figures of a training card: its top-level scalars, then one line per sub-table."""
+    if not isinstance(card, dict) or not card:
+        return ["training card: none"]
+    top = [f"{k}={_fmt(v)}" for k, v in card.items() if _is_figure(v)]
+    lines = [f"training: {', '.join(top)}"] if top else []
+    for key, table in card.items():
+        if isinstance(table, dict):
+            figures = [f"{k}={_fmt(v)}" for k, v in table.items() if _is_figure(v)]
+            if figures:
+                lines.append(f"{key}: {', '.join(figures)}")
+    return lines or ["training card: no figures"]
+
+
+def _prior_lines(path) -> list[str]:
+    """What `info` prints for one weight file; a file that fails to load gives one error line."""
+    try:
+        from .nn.weights import load_weights
+
+        weights = load_weights(path)
+        header, cfg = weights.header, weights.config
+        categories = header.get("categories") or []
+        lines = [f"{path.stem}: categories {', '.join(map(str, categories)) or '?'}, "
+                 f"up axis {_fmt(header.get('up_axis', '?'))}",
+                 f"network: encoder widths {cfg.feat_dims[0]}..{cfg.feat_dims[-1]}, "
+                 f"c_dim {cfg.c_dim}, decoder {cfg.decoder_blocks}x{cfg.decoder_hidden}, "
+                 f"N_O {cfg.n_points}"]
+        lines += _card_lines(header.get("training_card"))
+    # Any failure (bad zip, wrong schema, hash mismatch, a module not importable) is reported for
+    # this file only, so one broken file does not hide the others.
+    except Exception as exc:  # noqa: BLE001
+        kind = "" if isinstance(exc, ValueError) else f"{type(exc).__name__}: "
+        return [f"{path.name}: error: {kind}{_one_line(exc)}"]
+    return [lines[0]] + [f"  {line}" for line in lines[1:]]
+
+
+def _cmd_info(args) -> int:
+    import os
+    import platform
+
+    from . import __version__
+    from ._resources import shipped_weights_dir
+
+    out = [f"efem_np {__version__}",
+           f"Python {platform.python_version()} ({sys.executable}) on {platform.platform()}",
+           "libraries:"]
+    for label, dists in (("numpy", ("numpy",)), ("scipy", ("scipy",)), ("numba", ("numba",)),
+                         ("scikit-image", ("scikit-image",)), ("trimesh", ("trimesh",)),
+                         ("open3d", ("open3d-cpu", "open3d"))):
+        out.append(f"  {label:<13} {_dist_version(*dists) or 'NOT INSTALLED'}")
+    # torch is looked up, never imported: importing it costs seconds and it is optional.
+    torch = _dist_version("torch")
+    out.append(f"  {'torch':<13} " + (f"{torch} (training available)" if torch else
+                                      "not installed (needed only to train priors: the 'train' extra)"))
+
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    out.append(f"CPU threads: {os.cpu_count()} ({usable} usable by this process)")
+
+    folder = shipped_weights_dir()
+    files = sorted(folder.glob("*.npz")) if folder.is_dir() else []
+    out.append(f"shipped priors ({folder}):")
+    if not files:
+        out.append("  no shipped priors yet")
+    for path in files:
+        out += [f"  {line}" for line in _prior_lines(path)]
+    print("\n".join(out))
+    return 0
+
+
+# -- entry point -----------------------------------------------------------------------------------
+
+def _build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    parser = _Parser(prog=PROG, description="EFEM instance segmentation of scene point clouds "
+                                            "on the CPU (NumPy + Numba).")
+    parser.add_argument("--version", action="version", version=f"efem_np {__version__}")
+    parser.add_argument("--traceback", action="store_true",
+                        help="on an input error, show the full traceback (for bug reports)")
+    # Subparsers inherit the parser class, so their usage errors are one line too.
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", title="commands",
+                                       required=True)
+    _add_info(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments without the program name; ``sys.argv[1:]`` when omitted.
+
+    Returns
+    -------
+    int
+        The exit code: 0 on success, 2 for bad usage or a rejected input.
+    """
+    parser = _build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version and usage errors: return the code, don't exit
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError) as exc:
+        if args.traceback:
+            raise
+        print(f"{PROG}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130
