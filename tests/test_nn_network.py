@@ -141,3 +141,20 @@ def test_bad_inputs_name_the_argument():
         dec.sdf(lat, np.zeros((3, 10, 3)))
     with pytest.raises(ValueError, match="`offsets`"):
         dec.sdf(lat, np.zeros((10, 3)), offsets=[0, 4, 9])
+
+
+@pytest.mark.parametrize("name", ["mug", "small-attention"])
+def test_results_do_not_depend_on_thread_count(name):
+    cfg = CONFIGS[name]
+    p = random_parameters(cfg, seed=5)
+    rng = np.random.default_rng(11)
+    pts = generic_clouds(rng, 7, cfg.n_points).astype(np.float32)
+    x = rng.normal(size=(7, 700, 3)).astype(np.float32) * 0.2
+    outs = []
+    for threads in (1, 2, 3):
+        lat = Encoder(p, cfg, threads=threads)(pts)
+        sdf, grad = Decoder(p, cfg, chunk=256, threads=threads).sdf_and_grad(lat, x)
+        outs.append([lat.z_so3, lat.z_inv, lat.scale, lat.center, sdf, grad])
+    for other in outs[1:]:
+        for a, b in zip(outs[0], other):
+            np.testing.assert_array_equal(a, b)

@@ -14,7 +14,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["farthest_point_sampling", "knn_from_gram", "edge_lna_mean", "edge_lna", "first_edge_lna_mean"]
+__all__ = ["farthest_point_sampling", "knn_from_gram", "edge_lna_mean", "edge_lna", "first_edge_lna_mean",
+           "bias_relu", "residual_bias_relu", "mask_positive", "add_masked"]
 
 # One place for the compilation flags (stumpy's config.py idea). fastmath stays off: parity with
 # the torch twin and bitwise determinism matter more here than the last few percent.
@@ -243,3 +244,49 @@ def first_edge_lna_mean(xyz, nbr, weight, dir_weight, slope):
                                    + dir_weight[c, 2] * y[2, x])
                 _activate_edge(o, d, slope, out[b, n], inv_k)
     return out
+
+
+# -- fused elementwise passes of the decoder MLP ------------------------------------------------------
+# Each replaces two or three NumPy passes (and their temporaries) over a (R, H) chunk by one; the
+# matmuls in between are BLAS. Rows × columns are walked in memory order.
+
+@numba.njit(**_JIT)
+def bias_relu(u, bias, relu_out):
+    """u += bias (in place); relu_out = max(u, 0). u, relu_out: (R, H); bias: (H,)."""
+    rows, cols = u.shape
+    for r in range(rows):
+        for c in range(cols):
+            v = u[r, c] + bias[c]
+            u[r, c] = v
+            relu_out[r, c] = v if v > 0 else 0.0
+
+
+@numba.njit(**_JIT)
+def residual_bias_relu(h, v, bias, h_out, relu_out):
+    """h_out = h + v + bias; relu_out = max(h_out, 0). All (R, H) but bias (H,); h_out may be h."""
+    rows, cols = h.shape
+    for r in range(rows):
+        for c in range(cols):
+            x = h[r, c] + v[r, c] + bias[c]
+            h_out[r, c] = x
+            relu_out[r, c] = x if x > 0 else 0.0
+
+
+@numba.njit(**_JIT)
+def mask_positive(g, pre):
+    """g *= (pre > 0), in place: the ReLU's derivative applied to a gradient."""
+    rows, cols = g.shape
+    for r in range(rows):
+        for c in range(cols):
+            if not pre[r, c] > 0:
+                g[r, c] = 0.0
+
+
+@numba.njit(**_JIT)
+def add_masked(acc, g, pre):
+    """acc += g * (pre > 0), in place."""
+    rows, cols = acc.shape
+    for r in range(rows):
+        for c in range(cols):
+            if pre[r, c] > 0:
+                acc[r, c] += g[r, c]

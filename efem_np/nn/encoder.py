@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._parallel import run_pieces
 from ..config import NetworkConfig
 from . import _kernels
 from .layers import channel_equi_normalize, matmul_last, vec_activation, vec_lna, vec_resblock
@@ -86,10 +87,20 @@ class Encoder:
     config : NetworkConfig
     dtype : float32 (default) or float64
         Working precision. Products of weight matrices are formed in float64 first.
+    threads : int, optional
+        Threads that encode sub-batches in parallel (default: the cores available). Results are
+        identical for every value.
+    batch_piece : int
+        Clouds per sub-batch.
     """
 
-    def __init__(self, params, config: NetworkConfig, dtype=np.float32):
+    def __init__(self, params, config: NetworkConfig, dtype=np.float32, threads: int | None = None,
+                 batch_piece: int = 4):
         self.config = config
+        self.threads = threads
+        if int(batch_piece) < 1:
+            raise ValueError(f"The parameter `batch_piece` must be >= 1; got {batch_piece}")
+        self.batch_piece = int(batch_piece)
         self.dtype = np.dtype(dtype)
         if self.dtype not in (np.float32, np.float64):
             raise ValueError(f"The parameter `dtype` must be float32 or float64; got {self.dtype}")
@@ -142,7 +153,11 @@ class Encoder:
         # sequentially) is off by ~1e-6, which the network amplifies.
         pts = pts.astype(np.float64)
         centroid = pts.mean(axis=1)
-        z_so3, z_inv, scale, offset = self.forward_centered((pts - centroid[:, None]).astype(self.dtype))
+        centred = (pts - centroid[:, None]).astype(self.dtype)
+        # Fixed-size sub-batches, one thread each: the split never depends on the thread count.
+        pieces = [slice(s, s + self.batch_piece) for s in range(0, len(centred), self.batch_piece)]
+        outs = run_pieces(lambda sl: self.forward_centered(centred[sl]), pieces, self.threads)
+        z_so3, z_inv, scale, offset = (np.concatenate(parts) for parts in zip(*outs))
         return Latent(z_so3, z_inv, scale, (centroid + offset).astype(self.dtype))
 
     def forward_centered(self, x: np.ndarray):

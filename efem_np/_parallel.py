@@ -1,0 +1,45 @@
+"""Running independent pieces of work on several cores, with results independent of the core count.
+
+The decoder's query chunks and the encoder's sub-batches are independent, so each thread takes
+whole pieces and BLAS runs single-threaded inside each (threadpoolctl). On this project's 2-core
+target that beats one piece at a time with multi-threaded BLAS (the elementwise passes between
+matmuls parallelise too), and because a piece is always computed the same way, by one thread,
+the results are bitwise identical whatever the thread count.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from typing import Callable, Sequence
+
+__all__ = ["default_threads", "run_pieces"]
+
+
+def default_threads() -> int:
+    """Cores this process may use (``EFEM_NP_THREADS`` overrides)."""
+    env = os.environ.get("EFEM_NP_THREADS")
+    if env:
+        try:
+            value = int(env)
+        except ValueError:
+            raise ValueError(f"EFEM_NP_THREADS must be a positive integer; got {env!r}") from None
+        if value < 1:
+            raise ValueError(f"EFEM_NP_THREADS must be a positive integer; got {env!r}")
+        return value
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # macOS, Windows
+        return os.cpu_count() or 1
+
+
+def run_pieces(fn: Callable, pieces: Sequence, threads: int | None = None) -> list:
+    """``[fn(p) for p in pieces]``, spread over `threads` threads with single-threaded BLAS."""
+    from threadpoolctl import threadpool_limits
+
+    threads = default_threads() if threads is None else int(threads)
+    with threadpool_limits(limits=1, user_api="blas"):
+        if threads <= 1 or len(pieces) <= 1:
+            return [fn(p) for p in pieces]
+        with ThreadPoolExecutor(max_workers=min(threads, len(pieces))) as pool:
+            return list(pool.map(fn, pieces))
