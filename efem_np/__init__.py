@@ -3,13 +3,25 @@
 Segment every instance of a category (mugs, chairs, bowls, bottles, cans) in a scene point cloud
 with a SIM(3)-equivariant shape prior and expectation-maximisation, without scene-level training.
 
-Only light modules are imported here: Open3D, Numba kernels and torch load on first use.
+Open3D and torch are never imported here (torch only ever under `efem_np.train`).
 """
 
 __version__ = "0.1.0"
 
 from .config import NetworkConfig
+from .nn import Decoder, Encoder, Latent, parameter_shapes, random_parameters
+from .nn.weights import WeightFile, WeightFileError, load_weights, read_header, save_weights
 
 __all__ = [
     "NetworkConfig",
+    "Encoder",
+    "Decoder",
+    "Latent",
+    "parameter_shapes",
+    "random_parameters",
+    "WeightFile",
+    "WeightFileError",
+    "load_weights",
+    "read_header",
+    "save_weights",
 ]

@@ -4,9 +4,9 @@ Each subcommand is a pair: ``_add_<name>(subparsers)`` declares its arguments an
 ``_cmd_<name>(args) -> int`` runs it. Heavy modules are imported inside the ``_cmd_`` functions, so
 ``efem-np --help`` and ``efem-np info`` stay fast and work without Open3D or torch.
 
-Usage errors exit with code 2 and one line on stderr: argparse's own errors, and any `ValueError` or
-`FileNotFoundError` that a subcommand raises (the library's way of rejecting an input). Pass
-``--traceback`` to see the full traceback instead.
+Usage errors exit with code 2 and one line on stderr: argparse's own errors, and any `ValueError`,
+`TypeError` or `FileNotFoundError` that a subcommand raises (the library's way of rejecting an
+input). Pass ``--traceback`` to see the full traceback instead.
 """
 
 from __future__ import annotations
@@ -178,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, TypeError, FileNotFoundError) as exc:
         if args.traceback:
             raise
         print(f"{PROG}: error: {_one_line(exc)}", file=sys.stderr)
