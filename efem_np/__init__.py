@@ -11,6 +11,7 @@ __version__ = "0.1.0"
 from .config import NetworkConfig
 from .nn import Decoder, Encoder, Latent, parameter_shapes, random_parameters
 from .nn.weights import WeightFile, WeightFileError, load_weights, read_header, save_weights
+from .prior import ShapePrior, load_prior, shipped_priors
 
 __all__ = [
     "NetworkConfig",
@@ -24,4 +25,7 @@ __all__ = [
     "load_weights",
     "read_header",
     "save_weights",
+    "ShapePrior",
+    "load_prior",
+    "shipped_priors",
 ]

@@ -1,0 +1,138 @@
+"""`ShapePrior`: a trained category prior, ready for inference (encode, SDF, gradient, mesh).
+
+    >>> prior = efem_np.load_prior("mug")             # a shipped prior, or a path to a .npz
+    >>> latent = prior.encode(points)                   # (N, 3) or (B, N, 3) world points
+    >>> d, n = prior.sdf_and_grad(latent, queries)      # canonical-unit SDF and its gradient
+    >>> mesh = prior.mesh(latent)                       # trimesh.Trimesh in world coordinates
+
+SDF values are in the prior's canonical units (the object normalised to a unit box); multiply by
+``latent.scale`` for metres. Gradients are with respect to the world query point.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ._resources import shipped_weights_dir
+from .geometry import extract_surface
+from .nn import Decoder, Encoder, Latent
+from .nn.weights import WeightFile, load_weights
+
+__all__ = ["ShapePrior", "load_prior", "shipped_priors"]
+
+# Half side of the mesh-extraction cube in canonical units: the training shapes fit in the unit
+# box [-0.5, 0.5]³ of their canonical frame, but a latent carries the object's world rotation, so
+# the box must hold any rotation of it (radius √3/2), plus a margin.
+MESH_HALF_SIZE = 0.9
+
+
+def shipped_priors() -> list[str]:
+    """Names of the priors that ship with this installation (``weights/<name>.npz``)."""
+    return sorted(p.stem for p in Path(shipped_weights_dir()).glob("*.npz"))
+
+
+def load_prior(name_or_path="mug", *, dtype=np.float32, threads: int | None = None) -> "ShapePrior":
+    """Load a shipped prior by name ("mug", "chair", "kitchen") or any weight file by path."""
+    path = Path(os.fspath(name_or_path))
+    if path.suffix != ".npz" and not path.exists():
+        shipped = Path(shipped_weights_dir()) / f"{path.name}.npz"
+        if not shipped.exists():
+            names = shipped_priors()
+            raise ValueError(f"The parameter `name_or_path` must be a shipped prior ({', '.join(names) or 'none are shipped yet'}) "
+                             f"or a path to a .npz weight file; got {os.fspath(name_or_path)!r}")
+        path = shipped
+    return ShapePrior(load_weights(path), dtype=dtype, threads=threads)
+
+
+class ShapePrior:
+    """A SIM(3)-equivariant shape prior.
+
+    Parameters
+    ----------
+    weights : WeightFile
+        From `efem_np.nn.weights.load_weights`.
+    dtype : float32 (default) or float64
+    threads : int, optional
+        Threads for the network (default: the cores available).
+    """
+
+    def __init__(self, weights: WeightFile, *, dtype=np.float32, threads: int | None = None):
+        self.weights = weights
+        self.config = weights.config
+        self.encoder = Encoder(weights.params, weights.config, dtype=dtype, threads=threads)
+        self.decoder = Decoder(weights.params, weights.config, dtype=dtype, threads=threads)
+
+    @property
+    def name(self) -> str:
+        return Path(self.weights.path).stem
+
+    @property
+    def categories(self) -> list:
+        return list(self.weights.header["categories"])
+
+    @property
+    def up_axis(self) -> str:
+        return self.weights.header["up_axis"]
+
+    @property
+    def n_points(self) -> int:
+        """N_O: the number of points the encoder was trained on (feed this many)."""
+        return self.config.n_points
+
+    @property
+    def training_card(self) -> dict:
+        return dict(self.weights.header.get("training_card", {}))
+
+    def __repr__(self) -> str:
+        return f"ShapePrior({self.name!r}, categories={self.categories}, n_points={self.n_points})"
+
+    # -- network ----------------------------------------------------------------------------------
+    def encode(self, points) -> Latent:
+        """Latent Θ of one cloud (N, 3) or a batch (B, N, 3), N ≥ ``config.min_input_points()``."""
+        from ._validate import as_points
+
+        arr = np.asarray(points) if not hasattr(points, "points") else points
+        if isinstance(arr, np.ndarray) and arr.ndim == 3:
+            return self.encoder(arr)
+        return self.encoder(as_points(points, "points", dtype=np.float64, min_points=self.config.min_input_points()))
+
+    def _queries(self, latent: Latent, x):
+        x = np.asarray(x)
+        if x.ndim == 2 and len(latent) == 1:
+            return x[None], True
+        return x, False
+
+    def sdf(self, latent: Latent, x) -> np.ndarray:
+        """SDF (canonical units, negative inside) at world points x: (M, 3) for one latent, else (B, M, 3)."""
+        q, single = self._queries(latent, x)
+        out = self.decoder.sdf(latent, q)
+        return out[0] if single else out
+
+    def sdf_and_grad(self, latent: Latent, x):
+        """SDF and ∂sdf/∂x at world points; same layouts as `sdf`, gradient (..., 3)."""
+        q, single = self._queries(latent, x)
+        d, g = self.decoder.sdf_and_grad(latent, q)
+        return (d[0], g[0]) if single else (d, g)
+
+    # -- meshes -----------------------------------------------------------------------------------
+    def mesh(self, latent: Latent, *, resolution: int = 128, coarse: int = 32):
+        """Surface of each latent as a `trimesh.Trimesh` in world coordinates.
+
+        Coarse-to-fine marching cubes (`efem_np.geometry.extract_surface`) over a cube of half side
+        0.9 canonical units around the centre. Faces point outward. Returns one mesh for a
+        one-item latent, else a list; a latent with no surface gives an empty mesh.
+        """
+        import trimesh
+
+        meshes = []
+        for i in range(len(latent)):
+            one = latent[i]
+            center = np.asarray(one.center[0], dtype=np.float64)
+            scale = float(one.scale[0])
+            verts, faces, _ = extract_surface(lambda p: self.decoder.sdf(one, p[None])[0] * scale, center,
+                                              MESH_HALF_SIZE * scale, resolution=resolution, coarse=coarse)
+            meshes.append(trimesh.Trimesh(verts, faces, process=False))
+        return meshes[0] if len(meshes) == 1 else meshes
