@@ -53,3 +53,22 @@ def first_edge_lna_mean(xyz, nbr, weight, dir_weight, slope):
     x_hat = x_i / np.maximum(np.linalg.norm(x_i, axis=-1, keepdims=True), EPS)
     y = np.stack([np.cross(x_hat, x_j), x_j - x_i, x_i], axis=-1)   # (B, N, K, xyz, channel)
     return vn_leaky_relu(y @ weight.T, y @ dir_weight.T, slope).mean(axis=2)
+
+
+def bias_relu(u, bias):
+    """Returns (u + bias, relu(u + bias)) instead of writing in place."""
+    v = u + bias
+    return v, np.maximum(v, 0)
+
+
+def residual_bias_relu(h, v, bias):
+    x = h + v + bias
+    return x, np.maximum(x, 0)
+
+
+def mask_positive(g, pre):
+    return g * (pre > 0)
+
+
+def add_masked(acc, g, pre):
+    return acc + g * (pre > 0)

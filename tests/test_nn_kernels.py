@@ -65,3 +65,33 @@ def test_first_edge_lna_mean_matches_twin(dtype, rtol):
     got = _kernels.first_edge_lna_mean(xyz, nbr, w, uw, 0.2)
     assert got.dtype == dtype and np.isfinite(got).all()
     np.testing.assert_allclose(got, naive.first_edge_lna_mean(xyz, nbr, w, uw, 0.2), rtol=rtol, atol=rtol)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_fused_decoder_passes_match_twins(dtype):
+    rng = np.random.default_rng(5)
+    a, b, pre = (rng.normal(size=(37, 11)).astype(dtype) for _ in range(3))
+    bias = rng.normal(size=11).astype(dtype)
+    pre[0, :3] = 0.0                                   # relu'(0) = 0, as torch
+
+    u, relu = a.copy(), np.empty_like(a)
+    _kernels.bias_relu(u, bias, relu)
+    want_u, want_relu = naive.bias_relu(a, bias)
+    np.testing.assert_array_equal(u, want_u)
+    np.testing.assert_array_equal(relu, want_relu)
+
+    h_out, relu = np.empty_like(a), np.empty_like(a)
+    _kernels.residual_bias_relu(a, b, bias, h_out, relu)
+    want_h, want_relu = naive.residual_bias_relu(a, b, bias)
+    np.testing.assert_allclose(h_out, want_h, rtol=1e-6)
+    np.testing.assert_allclose(relu, want_relu, rtol=1e-6)
+    in_place = a.copy()                                # h_out may alias h
+    _kernels.residual_bias_relu(in_place, b, bias, in_place, relu)
+    np.testing.assert_allclose(in_place, want_h, rtol=1e-6)
+
+    g = a.copy()
+    _kernels.mask_positive(g, pre)
+    np.testing.assert_array_equal(g, naive.mask_positive(a, pre))
+    acc = a.copy()
+    _kernels.add_masked(acc, b, pre)
+    np.testing.assert_array_equal(acc, naive.add_masked(a, b, pre))
