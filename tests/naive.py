@@ -72,3 +72,17 @@ def mask_positive(g, pre):
 
 def add_masked(acc, g, pre):
     return acc + g * (pre > 0)
+
+
+def winding_number(vertices, faces, points):
+    """Exact generalised winding number: Σ solid angles / 4π (Van Oosterom & Strackee), all triangles."""
+    tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]        # (F, 3, 3)
+    out = np.empty(len(points))
+    for i, p in enumerate(np.asarray(points, dtype=np.float64)):
+        a, b, c = (tri[:, k] - p for k in range(3))
+        la, lb, lc = (np.linalg.norm(v, axis=1) for v in (a, b, c))
+        num = np.einsum("ij,ij->i", a, np.cross(b, c))
+        den = (la * lb * lc + np.einsum("ij,ij->i", a, b) * lc + np.einsum("ij,ij->i", b, c) * la
+               + np.einsum("ij,ij->i", c, a) * lb)
+        out[i] = np.sum(2.0 * np.arctan2(num, den)) / (4.0 * np.pi)
+    return out
