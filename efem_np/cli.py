@@ -141,6 +141,83 @@ def _cmd_info(args) -> int:
     return 0
 
 
+# -- train -----------------------------------------------------------------------------------------
+
+TRAIN_EXTRA_HINT = ("needs the train extra: pip install torch==2.13.0 (the CPU build; an unpinned torch "
+                    "pulls a multi-GB CUDA build), then pip install 'efem_np[train]'")
+
+
+def _add_train(subparsers) -> None:
+    p = subparsers.add_parser(
+        "train", help="train a shape prior on a shape cache (needs torch: the 'train' extra)",
+        description="Train a shape prior (encoder + SDF decoder) on a cache of normalised shapes, "
+                    "validate it by occupancy IoU on held-out shapes, and export the best model with "
+                    "its pose-retrieval codebook to a weight file. Checkpoints go to the work folder; "
+                    "running the same command again resumes. Needs torch (the 'train' extra).")
+    p.add_argument("--category", required=True, choices=("mug", "kitchen", "chair"),
+                   help="which of the authors' recipes (network, augmentation, schedule) to follow")
+    p.add_argument("--cache", required=True, metavar="DIR", help="shape cache of the training shapes")
+    p.add_argument("--val-cache", metavar="DIR", help="shape cache of held-out shapes (default: no validation)")
+    p.add_argument("--out", required=True, metavar="FILE.npz", help="weight file to write")
+    p.add_argument("--work-dir", metavar="DIR",
+                   help="checkpoint.pt and log.jsonl go here (default: next to --out, <name>.train/)")
+    p.add_argument("--iterations", type=int, metavar="N",
+                   help="iterations (default: the authors' 80000, chairs 800000); the lr milestones scale with it")
+    p.add_argument("--batch", type=int, default=32, metavar="B", help="shapes per iteration (default: 32, as the authors)")
+    p.add_argument("--width-scale", type=float, default=1.0, metavar="S",
+                   help="narrow the network: encoder widths and c_dim x S, decoder max(128, 256 S) (default: 1.0)")
+    p.add_argument("--time-limit", type=float, metavar="MIN",
+                   help="stop (checkpoint and export included) within this many minutes; run again to resume")
+    p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
+                   help="continue from the work folder's checkpoint if there is one (default: yes)")
+    p.add_argument("--seed", type=int, default=12345, metavar="S", help="initialisation and data seed (default: 12345)")
+    p.add_argument("--threads", type=int, metavar="T", help="CPU threads (default: all cores)")
+    p.add_argument("--no-codebook", action="store_true", help="do not build the codebook into the weight file")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_train)
+
+
+def _cmd_train(args) -> int:
+    import os
+    from pathlib import Path
+
+    try:
+        import torch  # noqa: F401
+    except ImportError:
+        print(f"{PROG}: error: {PROG} train {TRAIN_EXTRA_HINT}", file=sys.stderr)
+        return 1
+    from .train.loop import TrainConfig, train
+
+    if args.batch < 1:
+        raise ValueError(f"--batch must be >= 1; got {args.batch}")
+    if args.iterations is not None and args.iterations < 0:
+        raise ValueError(f"--iterations must be >= 0; got {args.iterations}")
+    if args.time_limit is not None and not args.time_limit > 0:
+        raise ValueError(f"--time-limit must be > 0 minutes; got {args.time_limit}")
+    if args.threads is not None and args.threads < 1:
+        raise ValueError(f"--threads must be >= 1; got {args.threads}")
+    out = Path(args.out)
+    if out.suffix != ".npz":
+        raise ValueError(f"--out must be a .npz file; got {args.out!r}")
+    if not out.parent.is_dir():
+        raise FileNotFoundError(f"--out folder {out.parent} does not exist")
+    for flag, path in (("--cache", args.cache), ("--val-cache", args.val_cache)):
+        if path is not None and not os.path.exists(path):
+            raise FileNotFoundError(f"{flag} {path} does not exist")
+    work = Path(args.work_dir) if args.work_dir else out.with_name(out.stem + ".train")
+    cfg = TrainConfig.for_category(args.category, iterations=args.iterations, width_scale=args.width_scale,
+                                   batch_size=args.batch, seed=args.seed, codebook=not args.no_codebook)
+    result = train(args.cache, args.val_cache, work, cfg, resume=args.resume, progress=not args.quiet,
+                   time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit,
+                   weights_path=out, threads=args.threads)
+    iou = "n/a" if result.best_iou is None else f"{result.best_iou:.4f} (iteration {result.best_iteration})"
+    print(f"wrote {result.weights_path}: {result.iterations}/{cfg.iterations} iterations, best IoU {iou}, "
+          f"{result.wall_time_s / 60:.1f} min; log {result.log_path}")
+    if not result.finished:
+        print(f"stopped by the time limit; run the same command again to resume from {result.checkpoint_path}")
+    return 0
+
+
 # -- entry point -----------------------------------------------------------------------------------
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -155,6 +232,7 @@ def _build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", title="commands",
                                        required=True)
     _add_info(subparsers)
+    _add_train(subparsers)
     return parser
 
 

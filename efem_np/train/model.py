@@ -15,6 +15,17 @@ Deviations from the authors' code, on purpose:
   ``torch.cross`` without ``dim`` crosses over the batch dim when B == 3);
 - farthest point sampling and the kNN distances are computed in float64 whatever the network's
   dtype (the authors use the network dtype), so float32 and float64 runs select the same points.
+
+Exact rearrangements for training speed (same function, different rounding; ``fused_edges =
+False`` on the encoder restores the literal formulation, which the tests compare against):
+
+- every edge convolution evaluates ``W·[f_j − f_i, f_i]`` as ``W1·f_j + (W2 − W1)·f_i`` per point
+  before gathering, and the activation direction ``U·(W y)`` as ``(U W)·y``;
+- the mean-pooled edge convolutions (all of layer 0, and every layer without attention) run as
+  one fused Numba pass over the edges, forward and backward (`efem_np.train._kernels`), instead
+  of a dozen autograd temporaries of size (B, C, 3, N, K);
+- the decoder's first layer folds ``W_inner·<z_so3, q>`` into a per-shape (3, H) matrix and
+  ``W_inv·z_inv`` into a per-shape bias, so each query costs 4·H multiply-adds there, not (2c+1)·H.
 """
 
 from __future__ import annotations
@@ -28,7 +39,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..config import NetworkConfig
+from ..nn import _kernels as _nn_kernels
 from ..nn.params import parameter_shapes
+from . import _kernels as _tk
 
 __all__ = [
     "VecLinear", "VecActivation", "VecLNA", "VecResBlock", "channel_equi_vec_normalize",
@@ -149,13 +162,19 @@ def farthest_point_sample(xyz: torch.Tensor, n: int) -> torch.Tensor:
     -------
     (B, n) int64 tensor
         Indices in selection order. Squared Euclidean distances are computed in float64; the next
-        point is the first index of the largest running minimum distance.
+        point is the first index of the largest running minimum distance. On the CPU this is the
+        Numba kernel of the NumPy network (`efem_np.nn._kernels.farthest_point_sampling`, the
+        same arithmetic), elsewhere a torch loop.
     """
     with torch.no_grad():
         p = xyz.detach().to(torch.float64)
         b, npts, _ = p.shape
         if not 1 <= n <= npts:
             raise ValueError(f"farthest_point_sample: cannot select {n} of {npts} points")
+        if p.device.type == "cpu":
+            arr = p.contiguous().numpy()
+            parts = _tk.run_batch_pieces(lambda sl: _nn_kernels.farthest_point_sampling(arr[sl], n), b)
+            return torch.from_numpy(np.concatenate(parts))
         rows = torch.arange(b, device=p.device)
         idx = torch.zeros(b, n, dtype=torch.long, device=p.device)
         min_d = torch.full((b, npts), math.inf, dtype=torch.float64, device=p.device)
@@ -172,12 +191,22 @@ def knn_indices(query: torch.Tensor, ref: torch.Tensor, k: int) -> torch.Tensor:
     """Indices of the `k` nearest `ref` rows of every `query` row (squared Euclidean, float64).
 
     ``query`` is ``(B, M, D)``, ``ref`` ``(B, N, D)``; returns ``(B, M, k)`` int64, nearest first.
-    Distances use the expansion ``‖a‖² + ‖b‖² − 2 a·b`` (as DGCNN); no gradient flows.
+    Distances use the expansion ``‖a‖² + ‖b‖² − 2 a·b`` (as DGCNN); no gradient flows. On the CPU
+    the k smallest are selected by the NumPy network's Numba kernel (`knn_from_gram`: equal
+    distances keep index order), elsewhere by `torch.topk`.
     """
     with torch.no_grad():
         a = query.detach().to(torch.float64)
         r = ref.detach().to(torch.float64)
-        d = a.square().sum(-1)[:, :, None] + r.square().sum(-1)[:, None, :] - 2.0 * torch.bmm(a, r.transpose(1, 2))
+        sq_a, sq_r = a.square().sum(-1), r.square().sum(-1)
+        gram = torch.bmm(a, r.transpose(1, 2))
+        if a.device.type == "cpu":
+            g, sa, sr = gram.numpy(), sq_a.numpy(), sq_r.numpy()
+            parts = _tk.run_batch_pieces(
+                lambda sl: np.stack([_nn_kernels.knn_from_gram(g[i], sa[i], sr[i], k) for i in range(sl.start, sl.stop)]),
+                len(g))
+            return torch.from_numpy(np.concatenate(parts))
+        d = sq_a[:, :, None] + sq_r[:, None, :] - 2.0 * gram
         return torch.topk(d, k, dim=-1, largest=False, sorted=True).indices
 
 
@@ -193,13 +222,128 @@ def gather_neighbours(f: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return gather_points(f, idx.reshape(b, m * k)).reshape(*f.shape[:-1], m, k)
 
 
+# -- fused edge convolutions (Numba forward and backward) --------------------------------------------
+def _np(t: torch.Tensor) -> np.ndarray:
+    return t.detach().contiguous().numpy()
+
+
+class _EdgeLNAMean(torch.autograd.Function):
+    """Mean over K of VN-LNA on edges, from per-point products (see `_kernels.edge_lna_mean_fwd`).
+
+    ``src (B, Ns, 3, 2C)``, ``dst (B, Nd, 3, 2C)``, ``nbr (B, Nd, K)`` → ``(B, Nd, 3, C)``.
+    """
+
+    @staticmethod
+    def forward(ctx, src, dst, nbr, slope):
+        s, d, idx = _np(src), _np(dst), _np(nbr)
+        consts = _tk.make_consts(s.dtype, slope, idx.shape[2])
+        out = np.zeros((idx.shape[0], idx.shape[1], 3, s.shape[3] // 2), dtype=s.dtype)
+        _tk.run_batch_pieces(lambda sl: _tk.edge_lna_mean_fwd(s[sl], d[sl], idx[sl], consts, out[sl]), len(idx))
+        ctx.save_for_backward(src, dst, nbr)
+        ctx.slope = slope
+        return torch.from_numpy(out)
+
+    @staticmethod
+    def backward(ctx, gout):
+        src, dst, nbr = ctx.saved_tensors
+        s, d, idx = _np(src), _np(dst), _np(nbr)
+        g = _np(gout).astype(s.dtype, copy=False)
+        consts = _tk.make_consts(s.dtype, ctx.slope, idx.shape[2])
+        gs, gd = np.zeros_like(s), np.zeros_like(d)
+        _tk.run_batch_pieces(lambda sl: _tk.edge_lna_mean_bwd(s[sl], d[sl], idx[sl], consts, g[sl], gs[sl], gd[sl]),
+                             len(idx))
+        return torch.from_numpy(gs), torch.from_numpy(gd), None, None
+
+
+class _FirstEdgeLNAMean(torch.autograd.Function):
+    """Layer 0: mean over K of VN-LNA on ``[x̂_i × x_j, x_j − x_i, x_i]`` (`_kernels.first_edge_lna_mean_fwd`).
+
+    ``xyz (B, N, 3)``, ``nbr (B, N, K)``, ``weight (C, 3)``, ``dir_weight (C, 3) = U·weight`` →
+    ``(B, N, 3, C)``.
+    """
+
+    @staticmethod
+    def forward(ctx, xyz, nbr, weight, dir_weight, slope):
+        x, idx = _np(xyz), _np(nbr)
+        w_t, u_t = (np.ascontiguousarray(_np(t).T, dtype=x.dtype) for t in (weight, dir_weight))
+        consts = _tk.make_consts(x.dtype, slope, idx.shape[2])
+        out = np.zeros((idx.shape[0], idx.shape[1], 3, w_t.shape[1]), dtype=x.dtype)
+        _tk.run_batch_pieces(lambda sl: _tk.first_edge_lna_mean_fwd(x[sl], idx[sl], w_t, u_t, consts, out[sl]),
+                             len(idx))
+        ctx.save_for_backward(xyz, nbr, weight, dir_weight)
+        ctx.slope = slope
+        return torch.from_numpy(out)
+
+    @staticmethod
+    def backward(ctx, gout):
+        xyz, nbr, weight, dir_weight = ctx.saved_tensors
+        x, idx = _np(xyz), _np(nbr)
+        w_t, u_t = (np.ascontiguousarray(_np(t).T, dtype=x.dtype) for t in (weight, dir_weight))
+        g = _np(gout).astype(x.dtype, copy=False)
+        consts = _tk.make_consts(x.dtype, ctx.slope, idx.shape[2])
+        want_xyz = bool(ctx.needs_input_grad[0])
+        gx = np.zeros_like(x)
+
+        def piece(sl):
+            gw, gu = np.zeros(w_t.shape), np.zeros(u_t.shape)
+            _tk.first_edge_lna_mean_bwd(x[sl], idx[sl], w_t, u_t, consts, g[sl], gx[sl], gw, gu, want_xyz)
+            return gw, gu
+
+        parts = _tk.run_batch_pieces(piece, len(idx))
+        gw, gu = parts[0]
+        for a, b in parts[1:]:  # in piece order: the sum never depends on the thread count
+            gw = gw + a
+            gu = gu + b
+        dtype = weight.dtype
+        return (torch.from_numpy(gx) if want_xyz else None, None,
+                torch.from_numpy(gw.T.copy()).to(dtype), torch.from_numpy(gu.T.copy()).to(dtype), None)
+
+
+def _edge_products(lna: "VecLNA", src_f: torch.Tensor, dst_f: torch.Tensor):
+    """Per-point products of an edge VN-LNA on ``[f_j − f_i, f_i]``, channels last.
+
+    ``src_f [B, C, 3, Ns]``, ``dst_f [B, C, 3, Nd]`` → ``src (B, Ns, 3, 2O)``, ``dst (B, Nd, 3, 2O)``:
+    the first O channels are the linear output's parts (``W1 f_j`` and ``(W2 − W1) f_i``), the last O
+    the direction's (the same through ``U``).
+    """
+    c = src_f.shape[1]
+    w, u = lna.lin.weight, lna.act.lin_dir.weight
+    w_nbr = w[:, :c]
+    w_ctr = w[:, c:] - w_nbr
+    m_src = torch.cat([w_nbr, u @ w_nbr])  # (2O, C)
+    m_dst = torch.cat([w_ctr, u @ w_ctr])
+    src = torch.matmul(src_f.permute(0, 3, 2, 1), m_src.t())
+    dst = torch.matmul(dst_f.permute(0, 3, 2, 1), m_dst.t())
+    return src.contiguous(), dst.contiguous()
+
+
+def _edge_lna_all(lna: "VecLNA", src_f, dst_f, idx) -> torch.Tensor:
+    """VN-LNA of every edge ``[B, O, 3, Nd, K]`` (attention layers), from per-point products."""
+    src, dst = _edge_products(lna, src_f, dst_f)
+    b, nd, k = idx.shape
+    o = src.shape[3] // 2
+    e = torch.gather(src, 1, idx.reshape(b, nd * k, 1, 1).expand(b, nd * k, 3, 2 * o))
+    e = e.reshape(b, nd, k, 3, 2 * o) + dst[:, :, None]
+    e = e.permute(0, 4, 3, 1, 2)  # [B, 2O, 3, Nd, K]
+    q, kdir = e[:, :o], e[:, o:]
+    k_hat = _normalize_xyz(kdir)
+    a = (q * k_hat).sum(dim=2, keepdim=True)
+    return q - a * k_hat + F.leaky_relu(a, lna.act.negative_slope) * k_hat
+
+
 # -- encoder (reference §1.3) ------------------------------------------------------------------------
 class VecDGCNNEncoder(nn.Module):
     """The authors' VN-DGCNN encoder with optional VN attention (``VecDGCNN_att``).
 
     ``forward(x)`` takes centroid-subtracted points ``[B, 3, N]`` and returns
     ``(z_so3 [B, c, 3], z_inv [B, c], scale [B], offset [B, 3])``.
+
+    ``fused_edges`` (default True) computes the edge convolutions by exact rearrangements (module
+    docstring) on the CPU; False (or another device) takes the literal path: edge features, then
+    VN-LNA on each edge.
     """
+
+    fused_edges: bool = True
 
     def __init__(self, cfg: NetworkConfig):
         super().__init__()
@@ -233,11 +377,19 @@ class VecDGCNNEncoder(nn.Module):
             return torch.cat([torch.cross(ctr_dir, nb, dim=2), nb - ctr, ctr], dim=1)
         return torch.cat([nb - ctr, ctr], dim=1)
 
-    def attention(self, i: int, y: torch.Tensor, dst_f: torch.Tensor) -> torch.Tensor:
-        """VN multi-head attention over the K neighbours of layer `i` (reference §1.3 step 3)."""
-        kf = channel_equi_vec_normalize(self.K_list[str(i)](y))  # [B,C,3,N,K]
+    def attention(self, i: int, y: torch.Tensor | None, dst_f: torch.Tensor, *, src_f: torch.Tensor | None = None,
+                  idx: torch.Tensor | None = None) -> torch.Tensor:
+        """VN multi-head attention over the K neighbours of layer `i` (reference §1.3 step 3).
+
+        Pass the edge features `y`, or (fused) ``y=None`` with `src_f` and the neighbours `idx`.
+        """
+        if y is None:
+            kf = channel_equi_vec_normalize(_edge_lna_all(self.K_list[str(i)], src_f, dst_f, idx))
+            v = _edge_lna_all(self.V_list[i], src_f, dst_f, idx)
+        else:
+            kf = channel_equi_vec_normalize(self.K_list[str(i)](y))  # [B,C,3,N,K]
+            v = self.V_list[i](y)  # [B,C,3,N,K]
         q = channel_equi_vec_normalize(self.Q_list[str(i)](dst_f))  # [B,C,3,N]
-        v = self.V_list[i](y)  # [B,C,3,N,K]
         b, c, _, n, k = v.shape
         hc = self.cfg.atten_head_channels
         qk = (kf * q[..., None]).sum(dim=2)  # [B,C,N,K]
@@ -245,6 +397,20 @@ class VecDGCNNEncoder(nn.Module):
         alpha = torch.softmax(logits, dim=-1)
         out = (v.reshape(b, c // hc, hc, 3, n, k) * alpha[:, :, None, None]).sum(dim=-1)
         return out.reshape(b, c, 3, n)
+
+    def _fused_edge_conv(self, i: int, src_f, dst_f, idx) -> torch.Tensor:
+        """Layer `i`'s edge convolution and pooling, by the exact rearrangements: ``[B, O, 3, Nd]``."""
+        lna = self.V_list[i]
+        slope = float(lna.act.negative_slope)
+        if i == 0:
+            w = lna.lin.weight
+            xyz = src_f[:, 0].transpose(1, 2).contiguous()  # [B,N,3]; layer 0 never down-samples
+            out = _FirstEdgeLNAMean.apply(xyz, idx, w, lna.act.lin_dir.weight @ w, slope)
+            return out.permute(0, 3, 2, 1)
+        if self.cfg.has_attention(i):
+            return self.attention(i, None, dst_f, src_f=src_f, idx=idx)
+        src, dst = _edge_products(lna, src_f, dst_f)
+        return _EdgeLNAMean.apply(src, dst, idx, slope).permute(0, 3, 2, 1)
 
     def forward(self, x: torch.Tensor):
         cfg = self.cfg
@@ -267,11 +433,14 @@ class VecDGCNNEncoder(nn.Module):
                 key_src, key_dst = src_xyz.transpose(1, 2), dst_xyz.transpose(1, 2)
             nn_idx = knn_indices(key_dst, key_src, cfg.num_knn)
             # (3) edge features, (4) aggregation
-            y = self.graph_feature(src_f, dst_f, nn_idx, cross=(i == 0))
-            if cfg.has_attention(i):
-                new_f = self.attention(i, y, dst_f)
+            if self.fused_edges and src_f.device.type == "cpu":  # the Numba kernels work on CPU memory
+                new_f = self._fused_edge_conv(i, src_f, dst_f, nn_idx)
             else:
-                new_f = self.V_list[i](y).mean(dim=-1)
+                y = self.graph_feature(src_f, dst_f, nn_idx, cross=(i == 0))
+                if cfg.has_attention(i):
+                    new_f = self.attention(i, y, dst_f)
+                else:
+                    new_f = self.V_list[i](y).mean(dim=-1)
             # (5) global residual convolution
             if cfg.has_global_conv(i):
                 g = new_f.mean(dim=-1, keepdim=True).expand_as(new_f)
@@ -321,10 +490,14 @@ class InnerDecoder(nn.Module):
         self.fc_out = nn.Linear(h, 1)
 
     def forward(self, z_so3: torch.Tensor, z_inv: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
-        inner = torch.einsum("bcd,bmd->bmc", z_so3, q)
+        c = z_so3.shape[1]
+        w = self.fc_in.weight  # (H, 2c + 1) acting on [inner, length, z_inv]
+        # fc_in folded per shape (exact): W_inner·<z_so3, q> = q·A with A = (W_inner z_so3)ᵀ (3, H),
+        # and W_inv·z_inv + bias is one (H,) row per shape
+        a = torch.matmul(z_so3.transpose(1, 2), w[:, :c].t())  # (B, 3, H)
+        bias = torch.addmm(self.fc_in.bias, z_inv, w[:, c + 1:].t())  # (B, H)
         length = torch.linalg.vector_norm(q, dim=-1, keepdim=True)
-        inv = z_inv[:, None, :].expand(-1, q.shape[1], -1)
-        h = self.fc_in(torch.cat([inner, length, inv], dim=-1))
+        h = torch.baddbmm(bias[:, None, :], q, a) + length * w[:, c]
         for b in range(self.n_blocks):
             h = getattr(self, f"block{b}")(h)
         return self.fc_out(F.relu(h)).squeeze(-1)

@@ -1,0 +1,716 @@
+"""Training a shape prior on the CPU (reference §2.3–§2.5; needs torch).
+
+    >>> from efem_np.train.loop import TrainConfig, train
+    >>> cfg = TrainConfig.for_category("mug", iterations=20000, batch_size=16, width_scale=0.5)
+    >>> result = train("cache/mug_train", "cache/mug_val", "runs/mug", cfg)
+    >>> result.weights_path                     # runs/mug/mug.npz, with the codebook inside
+
+What `train` does, as the authors' ``solver_v2`` + ``SIM3Recon`` do:
+
+- examples built by `efem_np.train.augment.make_sample` (queries, views, noise, augmentation v1);
+- the centroid of each input jittered by N(0, 0.05²) per axis;
+- loss ``0.5·L_uni + 0.5·L_nss + 0.001·mean|s − 1| + 0.2·mean‖t‖₁`` with the error-weighted L1
+  terms (`sdf_loss_terms`), clamped to ±4 (no gradient when clamped);
+- gradient norms clipped to 4.0 separately over the encoder's and the decoder's parameters;
+- Adam, lr 1e-4, ×0.3 at each milestone (floored at 1e-8);
+- every `val_every` iterations the occupancy IoU (``sdf ≤ 0``) on the first 10,000 uniform samples
+  of each held-out shape; the best model by IoU is the one exported (``selected.pt``);
+- a checkpoint every `checkpoint_every` iterations, written atomically.
+
+Reproducibility. Nothing random is carried from one iteration to the next: iteration ``it`` draws
+its shapes from a shuffled stream (epoch e is ``default_rng(SeedSequence([seed, 0, e]))``'s
+permutation), its examples from ``SeedSequence([seed, 1, it, slot])`` and its centroid noise from
+``SeedSequence([seed, 2, it])``; the learning rate is a function of ``it``. A run resumed from
+its checkpoint therefore continues exactly as an uninterrupted run (bitwise, on the same machine
+and thread count). Validation inputs are fixed per held-out shape (``SeedSequence([seed, 3, i])``,
+no augmentation, no centroid noise), so IoUs of different iterations are comparable.
+
+Choices beyond the authors' code (see the docstrings for the details):
+
+- validation after iteration 0 too (a baseline for the loss curve, and the time it takes sizes
+  the reserve that `time_limit_s` keeps for the final validation, checkpoint and export);
+- a step whose loss is NaN or inf is skipped (counted in the log) instead of poisoning Adam;
+- `TrainConfig.for_category(..., iterations=N)` scales the authors' lr milestones with N (they
+  are 5/8, 6/8, 7/8 of 80k for mugs): a short CPU run keeps the shape of the schedule;
+- the shuffled stream has no ``drop_last``: every shape appears once per epoch, a batch may
+  straddle two epochs (batches are also formed when there are fewer shapes than the batch size).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import math
+import os
+import pathlib
+import platform
+import tempfile
+import time
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+
+from ..config import NetworkConfig
+from ._cache import cache_names, cache_source, load_shapes, open_cache, shape_classes
+from .augment import AugmentConfig, make_sample
+from .model import ShapePriorNet, sdf_loss_terms
+
+__all__ = ["TrainConfig", "TrainResult", "train", "network_for", "load_checkpoint", "CHECKPOINT_NAME",
+           "LOG_NAME"]
+
+CHECKPOINT_NAME = "checkpoint.pt"
+LOG_NAME = "log.jsonl"
+_CKPT_FORMAT = "efem_np.train.checkpoint"
+_CKPT_VERSION = 1
+
+#: The authors' schedules (reference §2.4): iterations, lr milestones, validation / checkpoint period.
+_SCHEDULES = {
+    "mug": (80_000, (50_000, 60_000, 70_000), 1000, 1000),
+    "kitchen": (80_000, (50_000, 60_000, 70_000), 1000, 1000),
+    "chair": (800_000, (300_000, 400_000, 500_000), 2000, 10_000),
+}
+_CATEGORY_NAMES = {"mug": ["mug"], "kitchen": ["bottle", "bowl", "can", "mug"], "chair": ["chair"]}
+
+# TrainConfig fields that may change when resuming (they do not change what an iteration computes).
+_RESUMABLE = {"iterations", "val_every", "val_points", "val_max_shapes", "checkpoint_every", "log_every",
+              "codebook", "codebook_points", "categories", "up_axis"}
+
+
+def network_for(category: str, width_scale: float = 1.0) -> NetworkConfig:
+    """The authors' network of `category`, optionally narrowed for CPU training.
+
+    ``width_scale`` s < 1 multiplies every encoder width and ``c_dim`` by s, the centre head's
+    hidden width too, and sets the decoder width to ``max(128, 256·s)`` (the SDF MLP is the
+    cheapest place to keep capacity). Attention heads keep their count (channels per head × s).
+    """
+    presets = {"mug": NetworkConfig.efem_mug, "kitchen": NetworkConfig.efem_kitchen, "chair": NetworkConfig.efem_chair}
+    if category not in presets:
+        raise ValueError(f"The parameter `category` must be one of {', '.join(map(repr, presets))}; got {category!r}")
+    cfg = presets[category]()
+    s = float(width_scale)
+    if not 0 < s <= 1:
+        raise ValueError(f"The parameter `width_scale` must lie in (0, 1]; got {width_scale}")
+    if s == 1.0:
+        return cfg
+    scale = lambda v: max(1, int(round(v * s)))  # noqa: E731
+    return cfg.replace(feat_dims=tuple(scale(v) for v in cfg.feat_dims), c_dim=scale(cfg.c_dim),
+                       center_hidden=scale(cfg.center_hidden), decoder_hidden=max(128, scale(cfg.decoder_hidden)),
+                       atten_head_channels=scale(cfg.atten_head_channels))
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that defines a training run (defaults: the authors' mug run, reference §2).
+
+    Parameters
+    ----------
+    category : {'mug', 'kitchen', 'chair'}
+    network : NetworkConfig
+    augment : AugmentConfig, optional
+        Default: ``AugmentConfig.for_category(category, n_points=network.n_points)``.
+    batch_size, lr, iterations : int, float, int
+    lr_milestones : tuple of int
+        After iteration m (1-based) the learning rate is multiplied by `lr_gamma` (floor `lr_min`).
+    seed : int
+        Network initialisation (``torch.manual_seed``) and every draw of the data.
+    centroid_noise_std : float
+        N(0, σ²) added to each input's centroid before it is subtracted.
+    w_uniform, w_near, w_scale, w_center : float
+        Loss weights of the uniform / near-surface SDF terms, ``mean|s − 1|`` and ``mean‖t‖₁``.
+    loss_threshold, near_weight, far_weight : float
+        Error-weighted L1: weight `near_weight` where ``|err| < loss_threshold``, else `far_weight`.
+    loss_clip, grad_clip : float
+        The total loss is clamped to ±`loss_clip`; gradient norms are clipped to `grad_clip`
+        separately for the encoder and the decoder.
+    val_every, checkpoint_every, log_every : int
+        Periods in iterations (validation and checkpoint also happen at the end).
+    val_points : int
+        The first this many uniform samples of each held-out shape give its IoU.
+    val_max_shapes : int, optional
+        Validate on the first this many held-out shapes only.
+    balanced_classes : bool
+        With shapes of several classes (names ``<class>/<shape>``, as `ShapeCache` names them),
+        draw classes equally often, as the authors' kitchen prior (``balanced_class``).
+    codebook : bool
+        Build the pose-retrieval codebook (`efem_np.codebook`) from the training shapes into the
+        exported weight file.
+    codebook_points : int, optional
+        Points stored per codebook shape (default 5000; chairs 30000).
+    categories : tuple of str, optional
+        Names written into the weight file (default by category).
+    up_axis : {'x', 'y', 'z'}
+        The canonical frame's up axis recorded in the weight file (the caches are Z-up).
+    """
+
+    category: str = "mug"
+    network: NetworkConfig = field(default_factory=NetworkConfig.efem_mug)
+    augment: AugmentConfig | None = None
+    batch_size: int = 32
+    lr: float = 1e-4
+    iterations: int = 80_000
+    lr_milestones: tuple = (50_000, 60_000, 70_000)
+    lr_gamma: float = 0.3
+    lr_min: float = 1e-8
+    seed: int = 12345
+    centroid_noise_std: float = 0.05
+    w_uniform: float = 0.5
+    w_near: float = 0.5
+    w_scale: float = 0.001
+    w_center: float = 0.2
+    loss_threshold: float = 0.1
+    near_weight: float = 1.0
+    far_weight: float = 0.5
+    loss_clip: float = 4.0
+    grad_clip: float = 4.0
+    val_every: int = 1000
+    val_points: int = 10_000
+    val_max_shapes: int | None = None
+    checkpoint_every: int = 1000
+    log_every: int = 10
+    balanced_classes: bool = True
+    codebook: bool = True
+    codebook_points: int | None = None
+    categories: tuple | None = None
+    up_axis: str = "z"
+
+    def __post_init__(self):
+        if self.category not in _SCHEDULES:
+            raise ValueError(f"invalid TrainConfig: `category` must be one of {', '.join(map(repr, _SCHEDULES))}; "
+                             f"got {self.category!r}")
+        if not isinstance(self.network, NetworkConfig):
+            raise TypeError(f"invalid TrainConfig: `network` must be a NetworkConfig; got {type(self.network).__name__}")
+        aug = self.augment
+        if aug is None:
+            aug = AugmentConfig.for_category(self.category, n_points=self.network.n_points)
+        elif not isinstance(aug, AugmentConfig):
+            raise TypeError(f"invalid TrainConfig: `augment` must be an AugmentConfig; got {type(aug).__name__}")
+        object.__setattr__(self, "augment", aug)
+        object.__setattr__(self, "lr_milestones", tuple(int(m) for m in self.lr_milestones))
+        if self.categories is not None:
+            object.__setattr__(self, "categories", tuple(str(c) for c in self.categories))
+        self.validate()
+
+    def validate(self) -> None:
+        def bad(msg):
+            raise ValueError(f"invalid TrainConfig: {msg}")
+
+        if self.augment.n_points != self.network.n_points:
+            bad(f"`augment.n_points` {self.augment.n_points} must equal `network.n_points` {self.network.n_points}")
+        for name in ("batch_size", "val_every", "val_points", "checkpoint_every", "log_every"):
+            if int(getattr(self, name)) < 1:
+                bad(f"`{name}` must be >= 1, got {getattr(self, name)}")
+        if int(self.iterations) < 0:
+            bad(f"`iterations` must be >= 0, got {self.iterations}")
+        if not self.lr > 0:
+            bad(f"`lr` must be > 0, got {self.lr}")
+        if not 0 < self.lr_gamma <= 1:
+            bad(f"`lr_gamma` must lie in (0, 1], got {self.lr_gamma}")
+        for name in ("loss_clip", "grad_clip", "loss_threshold"):
+            if not float(getattr(self, name)) > 0:
+                bad(f"`{name}` must be > 0, got {getattr(self, name)}")
+        if self.up_axis not in ("x", "y", "z"):
+            bad(f"`up_axis` must be 'x', 'y' or 'z', got {self.up_axis!r}")
+
+    # -- presets and (de)serialisation ------------------------------------------------------------
+    @classmethod
+    def for_category(cls, category: str, *, iterations: int | None = None, width_scale: float = 1.0,
+                     **overrides) -> "TrainConfig":
+        """The authors' run for `category`; `iterations` rescales the lr milestones proportionally.
+
+        `width_scale` narrows the network (`network_for`); other keywords set any field.
+        """
+        if category not in _SCHEDULES:
+            raise ValueError(f"The parameter `category` must be one of {', '.join(map(repr, _SCHEDULES))}; "
+                             f"got {category!r}")
+        total, milestones, val_every, ckpt_every = _SCHEDULES[category]
+        fields = dict(category=category, network=overrides.pop("network", None) or network_for(category, width_scale),
+                      iterations=total, lr_milestones=milestones, val_every=val_every, checkpoint_every=ckpt_every)
+        if iterations is not None:
+            iterations = int(iterations)
+            fields["iterations"] = iterations
+            fields["lr_milestones"] = tuple(max(1, int(round(m * iterations / total))) for m in milestones)
+            fields["val_every"] = max(1, min(val_every, iterations // 10 or 1))
+            fields["checkpoint_every"] = max(1, min(ckpt_every, iterations // 10 or 1))
+        fields.update(overrides)
+        return cls(**fields)
+
+    def replace(self, **changes) -> "TrainConfig":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        out = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, NetworkConfig):
+                v = v.to_dict()
+            elif isinstance(v, AugmentConfig):
+                v = v.to_dict()
+            elif isinstance(v, tuple):
+                v = list(v)
+            out[f.name] = v
+        return out
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "TrainConfig":
+        d = dict(d)
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"invalid TrainConfig: unknown keys {unknown}")
+        if isinstance(d.get("network"), Mapping):
+            d["network"] = NetworkConfig.from_dict(d["network"])
+        if isinstance(d.get("augment"), Mapping):
+            d["augment"] = AugmentConfig.from_dict(d["augment"])
+        return cls(**d)
+
+    def lr_at(self, iteration: int) -> float:
+        """Learning rate of the 0-based step `iteration` (after the milestones it has passed)."""
+        n = sum(1 for m in self.lr_milestones if m <= iteration)
+        return max(self.lr * self.lr_gamma ** n, self.lr_min) if n else self.lr
+
+
+@dataclass
+class TrainResult:
+    """What `train` returns.
+
+    Attributes
+    ----------
+    weights_path : pathlib.Path or None
+        The exported weight file (None when `export` was false).
+    iterations : int
+        Iterations done in total (all sessions).
+    finished : bool
+        Whether ``iterations == cfg.iterations`` (False when stopped by the time limit).
+    best_iou, best_iteration, final_iou : float or None, int or None, float or None
+    wall_time_s : float
+        Training time of all sessions (the loop, validations and checkpoints).
+    checkpoint_path, log_path : pathlib.Path
+    history : list of dict
+        The logged loss lines (iteration, loss, terms, lr, time).
+    val_history : list of (int, float)
+        (iteration, mean IoU) of every validation.
+    """
+
+    weights_path: pathlib.Path | None
+    iterations: int
+    finished: bool
+    best_iou: float | None
+    best_iteration: int | None
+    final_iou: float | None
+    wall_time_s: float
+    checkpoint_path: pathlib.Path
+    log_path: pathlib.Path
+    history: list
+    val_history: list
+
+
+# -- data -----------------------------------------------------------------------------------------
+class _ShapeStream:
+    """Shape indices of iteration ``it``: positions ``[it·B, (it+1)·B)`` of a stream of epochs.
+
+    Epoch e is a permutation (``SeedSequence([seed, 0, e])``) of the dataset's index range. With
+    several classes (`classes`, one label per shape) the range is the authors' class-balanced one:
+    ``max class size × number of classes`` virtual indices, v → class ``v % n_classes``, member
+    ``(v // n_classes) % class size``.
+    """
+
+    def __init__(self, n: int, batch: int, seed: int, classes=None):
+        self.batch, self.seed = batch, seed
+        self._perms: dict = {}
+        labels = sorted(set(classes)) if classes is not None else []
+        if len(labels) > 1:
+            members = [[i for i, c in enumerate(classes) if c == lab] for lab in labels]
+            size = max(len(m) for m in members)
+            k = len(labels)
+            self._table = np.array([members[v % k][(v // k) % len(members[v % k])] for v in range(size * k)])
+        else:
+            self._table = np.arange(n)
+        self.n = len(self._table)
+
+    def _perm(self, epoch: int) -> np.ndarray:
+        if epoch not in self._perms:
+            if len(self._perms) > 4:
+                self._perms.pop(min(self._perms))
+            self._perms[epoch] = np.random.default_rng(np.random.SeedSequence([self.seed, 0, epoch])).permutation(self.n)
+        return self._perms[epoch]
+
+    def indices(self, it: int) -> list:
+        out = []
+        for p in range(it * self.batch, (it + 1) * self.batch):
+            out.append(int(self._table[self._perm(p // self.n)[p % self.n]]))
+        return out
+
+
+def _batch(shapes, surfaces, stream, cfg: TrainConfig, it: int):
+    aug = cfg.augment
+    samples = []
+    for slot, idx in enumerate(stream.indices(it)):
+        rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1, it, slot]))
+        samples.append(make_sample(shapes[idx], rng, aug, others=surfaces))
+    noise = np.random.default_rng(np.random.SeedSequence([cfg.seed, 2, it])).normal(
+        0.0, cfg.centroid_noise_std, size=(cfg.batch_size, 3))
+    points = torch.from_numpy(np.stack([s["points"] for s in samples]))
+    queries = torch.from_numpy(np.stack([s["queries"] for s in samples]))
+    sdf = torch.from_numpy(np.stack([s["sdf"] for s in samples]))
+    return points, queries, sdf, torch.from_numpy(noise.astype(np.float32))
+
+
+def _val_inputs(shapes, cfg: TrainConfig):
+    """Fixed validation examples: inputs (no augmentation) and the first `val_points` uniform samples."""
+    out = []
+    for i, shape in enumerate(shapes):
+        rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 3, i]))
+        sample = make_sample(shape, rng, cfg.augment, augment=False)
+        uni = np.asarray(shape["uniform"])[:cfg.val_points]
+        out.append((sample["points"], uni[:, :3].astype(np.float32), uni[:, 3].astype(np.float32)))
+    return out
+
+
+@torch.no_grad()
+def _validate(model: ShapePriorNet, val, batch: int = 8) -> float:
+    """Mean over shapes of the IoU of {sdf_hat ≤ 0} and {sdf ≤ 0} (1.0 when both are empty)."""
+    was_training = model.training
+    model.eval()
+    ious = []
+    try:
+        for start in range(0, len(val), batch):
+            chunk = val[start:start + batch]
+            pts = torch.from_numpy(np.stack([c[0] for c in chunk]))
+            lat = model.encode(pts)
+            for j, (_, q, gt) in enumerate(chunk):
+                pred = model.decode(*(t[j:j + 1] for t in lat), torch.from_numpy(q)[None])[0].numpy() <= 0
+                inside = gt <= 0
+                union = np.count_nonzero(pred | inside)
+                ious.append(1.0 if union == 0 else np.count_nonzero(pred & inside) / union)
+    finally:
+        model.train(was_training)
+    return float(np.mean(ious))
+
+
+# -- checkpoints ------------------------------------------------------------------------------------
+def _atomic_torch_save(obj, path: pathlib.Path) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def load_checkpoint(path) -> dict:
+    """Read a checkpoint written by `train` (``weights_only`` loading: tensors and plain data)."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any unreadable file is reported the same way
+        raise ValueError(f"checkpoint {path} is not a readable efem_np training checkpoint ({type(e).__name__}: "
+                         f"{str(e).splitlines()[0] if str(e) else ''})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != _CKPT_FORMAT:
+        raise ValueError(f"checkpoint {path} is not an efem_np training checkpoint (format {ckpt.get('format') if isinstance(ckpt, dict) else None!r})")
+    if ckpt.get("version") != _CKPT_VERSION:
+        raise ValueError(f"checkpoint {path} has version {ckpt.get('version')!r}; this efem_np reads version {_CKPT_VERSION}")
+    return ckpt
+
+
+def _incompatible(saved: dict, cfg: TrainConfig) -> list:
+    now = cfg.to_dict()
+    return sorted(k for k in now if k not in _RESUMABLE and saved.get(k) != now[k])
+
+
+def _loss_curve(history: list, points: int = 12) -> list:
+    """[iteration, mean loss] over `points` equal windows of the logged history."""
+    if not history:
+        return []
+    chunks = np.array_split(np.arange(len(history)), min(points, len(history)))
+    return [[int(history[c[-1]]["iteration"]), float(np.mean([history[i]["loss"] for i in c]))] for c in chunks if len(c)]
+
+
+def _machine() -> dict:
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return {"cpu_count": os.cpu_count(), "usable_cpus": usable, "torch_threads": torch.get_num_threads(),
+            "platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+            "python": platform.python_version(), "torch": torch.__version__, "numpy": np.__version__}
+
+
+# -- the loop -----------------------------------------------------------------------------------------
+def train(cache_dir, val_cache_dir, out_dir, cfg: TrainConfig, *, resume: bool = True, progress: bool = True,
+          time_limit_s: float | None = None, weights_path=None, export: bool = True,
+          threads: int | None = None) -> TrainResult:
+    """Train a prior; checkpoint, resume, validate, and export it with its codebook.
+
+    Parameters
+    ----------
+    cache_dir : path or shape cache
+        Training shapes (`efem_np.train.data.ShapeCache` folder, or a cache object).
+    val_cache_dir : path or shape cache, optional
+        Held-out shapes for the IoU; None disables validation (the final model is exported).
+    out_dir : path
+        Receives ``checkpoint.pt``, ``log.jsonl`` and (by default) ``<category>.npz``.
+    cfg : TrainConfig
+    resume : bool
+        Continue from ``out_dir/checkpoint.pt`` when it exists (its TrainConfig must match `cfg`
+        except for `iterations`, the periods and the export options). False starts afresh and
+        overwrites it.
+    progress : bool
+        A tqdm bar with the loss and the last IoU.
+    time_limit_s : float, optional
+        Stop the loop early enough that the final validation, checkpoint and export fit in this
+        many seconds of this call (estimated from the last ones measured); run again with
+        ``resume=True`` to continue. An interrupt (Ctrl-C) instead loses the iterations since
+        the last periodic checkpoint, which stays intact (checkpoints are written atomically).
+    weights_path : path, optional
+        Where to export (default ``out_dir/<category>.npz``).
+    export : bool
+        Write the weight file at the end.
+    threads : int, optional
+        torch intra-op threads and threads of the edge-convolution kernels (default
+        ``os.cpu_count()``). The previous torch setting is restored on return. Small networks on
+        a busy machine train several times faster with 1.
+
+    Returns
+    -------
+    TrainResult
+    """
+    from . import _kernels
+
+    before = torch.get_num_threads()
+    n_threads = int(threads) if threads is not None else (os.cpu_count() or 1)
+    if n_threads < 1:
+        raise ValueError(f"The parameter `threads` must be >= 1; got {threads}")
+    torch.set_num_threads(n_threads)
+    try:
+        with _kernels.using_threads(n_threads):
+            return _train(cache_dir, val_cache_dir, out_dir, cfg, resume=resume, progress=progress,
+                          time_limit_s=time_limit_s, weights_path=weights_path, export=export)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_limit_s, weights_path, export):
+    from tqdm import tqdm
+
+    t_call = time.monotonic()
+    if not isinstance(cfg, TrainConfig):
+        raise TypeError(f"The parameter `cfg` must be a TrainConfig; got {type(cfg).__name__}")
+    if time_limit_s is not None and not time_limit_s > 0:
+        raise ValueError(f"The parameter `time_limit_s` must be > 0; got {time_limit_s}")
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path, log_path = out_dir / CHECKPOINT_NAME, out_dir / LOG_NAME
+    weights_path = pathlib.Path(weights_path) if weights_path is not None else out_dir / f"{cfg.category}.npz"
+
+    train_cache = open_cache(cache_dir)
+    shapes = load_shapes(train_cache, what="training cache")
+    surfaces = [s["surface"] for s in shapes]
+    val_cache = open_cache(val_cache_dir) if val_cache_dir is not None else None
+    val = []
+    if val_cache is not None:
+        val_shapes = load_shapes(val_cache, what="validation cache")
+        if cfg.val_max_shapes is not None:
+            val_shapes = val_shapes[:cfg.val_max_shapes]
+        val = _val_inputs(val_shapes, cfg)
+
+    torch.manual_seed(cfg.seed)
+    model = ShapePriorNet(cfg.network)
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    state = {"iteration": 0, "best_iou": None, "best_iteration": None, "best_model": None, "last_iou": None,
+             "elapsed_s": 0.0, "history": [], "val_history": [], "skipped": 0, "window": [],
+             "val_s": 0.0, "checkpoint_s": 0.0}
+    if resume and ckpt_path.exists():
+        ckpt = load_checkpoint(ckpt_path)
+        bad = _incompatible(ckpt["train_config"], cfg)
+        if bad:
+            raise ValueError(f"checkpoint {ckpt_path} was made with a different TrainConfig (fields {', '.join(bad)}); "
+                             f"pass resume=False (--no-resume) to start afresh, or use another output folder")
+        if ckpt["iteration"] > cfg.iterations:
+            raise ValueError(f"checkpoint {ckpt_path} is at iteration {ckpt['iteration']}, beyond the "
+                             f"{cfg.iterations} iterations asked for")
+        model.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        torch.set_rng_state(ckpt["torch_rng"])
+        for k in state:
+            if k in ckpt:
+                state[k] = ckpt[k]
+        _log(log_path, {"event": "resume", "iteration": state["iteration"]})
+    elif log_path.exists():
+        log_path.unlink()
+    model.train()
+    classes = shape_classes(cache_names(train_cache)) if cfg.balanced_classes else None
+    stream = _ShapeStream(len(shapes), cfg.batch_size, cfg.seed, classes)
+    enc_params, dec_params = list(model.encoder.parameters()), list(model.decoder.parameters())
+
+    def checkpoint():
+        t = time.monotonic()
+        _atomic_torch_save({"format": _CKPT_FORMAT, "version": _CKPT_VERSION, "train_config": cfg.to_dict(),
+                            "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                            "torch_rng": torch.get_rng_state(), **state}, ckpt_path)
+        state["checkpoint_s"] = time.monotonic() - t
+
+    def validate():
+        t = time.monotonic()
+        iou = _validate(model, val)
+        state["last_iou"] = iou
+        state["val_history"].append([state["iteration"], iou])
+        if state["best_iou"] is None or iou > state["best_iou"]:
+            state["best_iou"], state["best_iteration"] = iou, state["iteration"]
+            state["best_model"] = copy.deepcopy(model.state_dict())
+        _log(log_path, {"event": "val", "iteration": state["iteration"], "iou": iou,
+                        "time_s": state["elapsed_s"] + (time.monotonic() - t_session)})
+        state["val_s"] = time.monotonic() - t
+
+    t_session = time.monotonic()
+    if val and state["iteration"] == 0 and not state["val_history"]:
+        validate()
+    window = state["window"]
+    t_iter_avg = None
+    stopped_by_time = False
+    bar = tqdm(total=cfg.iterations, initial=state["iteration"], disable=not progress, desc=f"train {cfg.category}",
+               dynamic_ncols=True)
+    try:
+        while state["iteration"] < cfg.iterations:
+            if time_limit_s is not None and t_iter_avg is not None:
+                # what must still fit: two iterations, the final validation, the codebook (sized
+                # like a validation per shape) and two checkpoints (periodic + final)
+                reserve = (2 * t_iter_avg + state["val_s"] * (1 + len(shapes) / max(len(val), 1))
+                           + 2 * state["checkpoint_s"])
+                if time.monotonic() - t_call + reserve > time_limit_s:
+                    stopped_by_time = True
+                    break
+            t0 = time.monotonic()
+            it = state["iteration"]
+            for group in optimizer.param_groups:
+                group["lr"] = cfg.lr_at(it)
+            points, queries, sdf_gt, noise = _batch(shapes, surfaces, stream, cfg, it)
+            out = model(points, queries, centroid_noise=noise)
+            uni, nss = sdf_loss_terms(out["sdf"], sdf_gt, cfg.augment.n_uniform, loss_th=cfg.loss_threshold,
+                                      near_weight=cfg.near_weight, far_weight=cfg.far_weight)
+            loss_s = (out["scale"] - 1.0).abs().mean()
+            loss_t = out["center"].abs().sum(dim=-1).mean()
+            total = cfg.w_uniform * uni + cfg.w_near * nss + cfg.w_scale * loss_s + cfg.w_center * loss_t
+            optimizer.zero_grad(set_to_none=True)
+            if torch.isfinite(total):
+                total.clamp(-cfg.loss_clip, cfg.loss_clip).backward()
+                torch.nn.utils.clip_grad_norm_(enc_params, cfg.grad_clip)
+                torch.nn.utils.clip_grad_norm_(dec_params, cfg.grad_clip)
+                optimizer.step()
+            else:
+                state["skipped"] += 1
+            state["iteration"] = it + 1
+            dt = time.monotonic() - t0
+            t_iter_avg = dt if t_iter_avg is None else 0.9 * t_iter_avg + 0.1 * dt
+            window.append([float(v) for v in (total.detach(), uni.detach(), nss.detach(), loss_s.detach(), loss_t.detach())])
+            bar.update(1)
+            done = state["iteration"]
+            if done % cfg.log_every == 0 or done == cfg.iterations:
+                # a window cut short by the end of this call is logged as partial and carried on in
+                # the checkpoint, so the history of a resumed run equals an uninterrupted one
+                partial = done % cfg.log_every != 0
+                w = np.array(window)
+                line = {"event": "train", "iteration": done, "loss": float(w[:, 0].mean()),
+                        "loss_uniform": float(w[:, 1].mean()), "loss_near": float(w[:, 2].mean()),
+                        "loss_scale": float(w[:, 3].mean()), "loss_center": float(w[:, 4].mean()),
+                        "lr": cfg.lr_at(it), "skipped": state["skipped"],
+                        "time_s": state["elapsed_s"] + (time.monotonic() - t_session),
+                        "s_per_iter": t_iter_avg, **({"partial": True} if partial else {})}
+                if not partial:
+                    state["history"].append({k: line[k] for k in ("iteration", "loss", "loss_uniform", "loss_near",
+                                                                  "loss_scale", "loss_center", "lr", "time_s")})
+                    window.clear()
+                _log(log_path, line)
+                bar.set_postfix(loss=f"{line['loss']:.4f}", iou="-" if state["last_iou"] is None else f"{state['last_iou']:.3f}")
+            if val and (done % cfg.val_every == 0 or done == cfg.iterations):
+                validate()
+                last = state["history"][-1]["loss"] if state["history"] else float("nan")
+                bar.set_postfix(loss=f"{last:.4f}", iou=f"{state['last_iou']:.3f}")
+            if done % cfg.checkpoint_every == 0 and done < cfg.iterations:
+                state["elapsed_s"] += time.monotonic() - t_session
+                t_session = time.monotonic()
+                checkpoint()
+    finally:
+        bar.close()
+        state["elapsed_s"] += time.monotonic() - t_session
+        t_session = time.monotonic()
+    if val and (not state["val_history"] or state["val_history"][-1][0] != state["iteration"]):
+        validate()
+        state["elapsed_s"] += time.monotonic() - t_session
+        t_session = time.monotonic()
+    checkpoint()
+    finished = state["iteration"] >= cfg.iterations
+    _log(log_path, {"event": "stop", "iteration": state["iteration"], "finished": finished,
+                    "reason": "done" if finished else "time limit" if stopped_by_time else "stopped",
+                    "time_s": state["elapsed_s"]})
+
+    written = None
+    if export:
+        written = _export(model, state, cfg, weights_path, train_cache, cache_dir, val_cache, val_cache_dir,
+                          n_val=len(val), finished=finished)
+    return TrainResult(weights_path=written, iterations=state["iteration"], finished=finished,
+                       best_iou=state["best_iou"], best_iteration=state["best_iteration"], final_iou=state["last_iou"],
+                       wall_time_s=state["elapsed_s"], checkpoint_path=ckpt_path, log_path=log_path,
+                       history=list(state["history"]), val_history=[tuple(v) for v in state["val_history"]])
+
+
+def _log(path: pathlib.Path, line: dict) -> None:
+    with open(path, "a", encoding="utf-8") as f:
+        f.write(json.dumps(line, allow_nan=True) + "\n")
+
+
+def _export(model, state, cfg: TrainConfig, weights_path, train_cache, cache_dir, val_cache, val_cache_dir, *,
+            n_val: int, finished: bool) -> pathlib.Path:
+    from ..codebook import build_codebook, codebook_arrays
+    from .export import save_prior
+
+    chosen = "best" if state["best_model"] is not None else "final"
+    out_model = model
+    if state["best_model"] is not None:
+        out_model = ShapePriorNet(cfg.network)
+        out_model.load_state_dict(state["best_model"])
+    out_model.eval()
+    extra = None
+    codebook_meta = None
+    t0 = time.monotonic()
+    if cfg.codebook:
+        cb = build_codebook(out_model, train_cache, n_store=cfg.codebook_points, noise_std=cfg.augment.noise_std,
+                            seed=cfg.seed, category=cfg.category)
+        extra = codebook_arrays(cb)
+        codebook_meta = {**cb["meta"], "n_shapes": int(len(cb["names"])), "build_s": round(time.monotonic() - t0, 2)}
+
+    def finite(v):
+        return None if v is None or not math.isfinite(v) else float(v)
+
+    card = {
+        "trainer": "efem_np.train.loop",
+        "category": cfg.category,
+        "data": {"n_train_shapes": len(train_cache), "n_val_shapes": n_val,
+                 "train": cache_source(train_cache, cache_dir),
+                 "val": cache_source(val_cache, val_cache_dir) if val_cache is not None else None,
+                 "train_names_head": cache_names(train_cache)[:5], "seed": cfg.seed,
+                 "frame": "normalised canonical: Z up, bbox centre 0, longest side 1"},
+        "iterations": state["iteration"], "iterations_planned": cfg.iterations, "finished": finished,
+        "batch_size": cfg.batch_size, "wall_time_s": round(state["elapsed_s"], 1),
+        "s_per_iteration": round(state["elapsed_s"] / max(state["iteration"], 1), 3),
+        "machine": _machine(),
+        "val_iou": {"final": finite(state["last_iou"]), "best": finite(state["best_iou"]),
+                    "best_iteration": state["best_iteration"], "exported": chosen,
+                    "curve": [[int(i), float(v)] for i, v in state["val_history"]][-50:]},
+        "loss_curve": _loss_curve(state["history"]),
+        "skipped_steps": state["skipped"],
+        "network": cfg.network.to_dict(),
+        "train_config": {k: v for k, v in cfg.to_dict().items() if k != "network"},
+        "codebook": codebook_meta,
+    }
+    categories = list(cfg.categories) if cfg.categories else _CATEGORY_NAMES[cfg.category]
+    return pathlib.Path(save_prior(out_model, weights_path, categories=categories, up_axis=cfg.up_axis,
+                                   training_card=card, extra_arrays=extra))
