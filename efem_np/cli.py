@@ -164,6 +164,7 @@ def _add_train(subparsers) -> None:
     p.add_argument("--iterations", type=int, metavar="N",
                    help="iterations (default: the authors' 80000, chairs 800000); the lr milestones scale with it")
     p.add_argument("--batch", type=int, default=32, metavar="B", help="shapes per iteration (default: 32, as the authors)")
+    p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default: 1e-4, as the authors)")
     p.add_argument("--width-scale", type=float, default=1.0, metavar="S",
                    help="narrow the network: encoder widths and c_dim x S, decoder max(128, 256 S) (default: 1.0)")
     p.add_argument("--time-limit", type=float, metavar="MIN",
@@ -190,6 +191,8 @@ def _cmd_train(args) -> int:
 
     if args.batch < 1:
         raise ValueError(f"--batch must be >= 1; got {args.batch}")
+    if not args.lr > 0:
+        raise ValueError(f"--lr must be > 0; got {args.lr}")
     if args.iterations is not None and args.iterations < 0:
         raise ValueError(f"--iterations must be >= 0; got {args.iterations}")
     if args.time_limit is not None and not args.time_limit > 0:
@@ -206,7 +209,8 @@ def _cmd_train(args) -> int:
             raise FileNotFoundError(f"{flag} {path} does not exist")
     work = Path(args.work_dir) if args.work_dir else out.with_name(out.stem + ".train")
     cfg = TrainConfig.for_category(args.category, iterations=args.iterations, width_scale=args.width_scale,
-                                   batch_size=args.batch, seed=args.seed, codebook=not args.no_codebook)
+                                   batch_size=args.batch, lr=args.lr, seed=args.seed,
+                                   codebook=not args.no_codebook)
     result = train(args.cache, args.val_cache, work, cfg, resume=args.resume, progress=not args.quiet,
                    time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit,
                    weights_path=out, threads=args.threads)
