@@ -23,7 +23,6 @@ import hashlib
 import json
 import os
 import pathlib
-import tempfile
 import zipfile
 import zlib
 from dataclasses import dataclass
@@ -32,6 +31,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 
 from ..config import NetworkConfig
+from ..io import atomic_write
 from .params import parameter_shapes
 
 __all__ = ["SCHEMA", "SCHEMA_VERSION", "SUPPORTED_SCHEMA_VERSIONS", "EXTRA_PREFIX", "WeightFileError",
@@ -213,28 +213,8 @@ def save_weights(path, params: Mapping[str, np.ndarray], config: NetworkConfig, 
 
 
 def _write_atomic(path: pathlib.Path, arrays: dict) -> pathlib.Path:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    if hasattr(os, "O_DIRECTORY"):  # make the rename itself durable
-        dfd = os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
+    with atomic_write(path) as f:
+        np.savez_compressed(f, **arrays)
     return path
 
 

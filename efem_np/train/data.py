@@ -37,6 +37,7 @@ import numpy as np
 import trimesh
 
 from .._validate import as_rng, check_scalar
+from ..io import atomic_write
 from ..meshio import (MeshReadError, MeshSDF, _sample_surface, _threads, check_mesh, check_sign_method, clean_mesh,
                       normalize_mesh, read_mesh, up_axis_rotation)
 
@@ -343,9 +344,8 @@ def _json_default(value):
 
 
 def _atomic_write_json(path: pathlib.Path, obj) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True, default=_json_default))
-    os.replace(tmp, path)
+    with atomic_write(path, "w") as f:
+        f.write(json.dumps(obj, indent=1, sort_keys=True, default=_json_default))
 
 
 def _build_one(task: dict) -> dict:
@@ -390,18 +390,13 @@ def _build_one(task: dict) -> dict:
     }
     path = pathlib.Path(task["path"])
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.npz")  # same folder: os.replace is atomic
-    try:
+    with atomic_write(path) as f:
         np.savez_compressed(
-            tmp, uniform=uniform, near=near, surface=surface,
+            f, uniform=uniform, near=near, surface=surface,
             views=np.concatenate(views) if views else np.zeros((0, 3), np.float32),
             view_offsets=offsets, view_eyes=eyes.astype(np.float32),
             normalize_transform=transform.astype(np.float64),
             meta=np.array(json.dumps(meta, sort_keys=True, default=_json_default)))
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return {"name": name, "status": "built", "file": task["file"], "source": task["source_label"],
             "source_hash": task["source_hash"], "sign_method": method, "view_points": counts,
             "usable": info.get("usable"), "seconds": round(time.perf_counter() - t0, 3),

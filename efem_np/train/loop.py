@@ -45,7 +45,6 @@ import math
 import os
 import pathlib
 import platform
-import tempfile
 import time
 from dataclasses import dataclass, field
 from typing import Any, Mapping
@@ -54,6 +53,7 @@ import numpy as np
 import torch
 
 from ..config import NetworkConfig
+from ..io import atomic_write
 from ._cache import cache_names, cache_source, load_shapes, open_cache, shape_classes
 from .augment import AugmentConfig, make_sample
 from .model import ShapePriorNet, sdf_loss_terms
@@ -392,19 +392,8 @@ def _validate(model: ShapePriorNet, val, batch: int = 8) -> float:
 
 # -- checkpoints ------------------------------------------------------------------------------------
 def _atomic_torch_save(obj, path: pathlib.Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_write(path) as f:
+        torch.save(obj, f)
 
 
 def load_checkpoint(path) -> dict:
