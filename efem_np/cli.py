@@ -179,12 +179,16 @@ def _add_train(subparsers) -> None:
 
 
 def _cmd_train(args) -> int:
+    import importlib.util
     import os
     from pathlib import Path
 
+    # Looked up, not imported here: torch belongs to efem_np.train only.
     try:
-        import torch  # noqa: F401
-    except ImportError:
+        has_torch = importlib.util.find_spec("torch") is not None
+    except ImportError:  # an import hook that hides torch
+        has_torch = False
+    if not has_torch:
         print(f"{PROG}: error: {PROG} train {TRAIN_EXTRA_HINT}", file=sys.stderr)
         return 1
     from .train.loop import TrainConfig, train

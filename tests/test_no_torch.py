@@ -24,6 +24,12 @@ SCRIPT = textwrap.dedent("""
     sdf, grad = Decoder(p, cfg).sdf_and_grad(lat, np.zeros((2, 10, 3), np.float32))
     assert np.isfinite(sdf).all() and np.isfinite(grad).all()
     assert not any(m == "torch" or m.startswith("torch.") for m in sys.modules)
+    import contextlib, io, tempfile
+    from efem_np.cli import main
+    err = io.StringIO()
+    with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stderr(err):
+        code = main(["train", "--category", "mug", "--cache", tmp, "--out", tmp + "/mug.npz"])
+    assert code == 1 and "needs the train extra" in err.getvalue(), (code, err.getvalue())
     print("ok")
 """)
 
