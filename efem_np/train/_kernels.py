@@ -54,6 +54,20 @@ def make_consts(dtype, slope: float, k: int) -> np.ndarray:
 
 
 @numba.njit(**_JIT)
+def _act_mean_add(q0, q1, q2, k0, k1, k2, sm1, inv_k, eps, zero, out, b, n, c):
+    """out[b, n, :, c] += inv_k · VN-LeakyReLU(q along k): one edge's share of the mean."""
+    nrm = max(np.sqrt(k0 * k0 + k1 * k1 + k2 * k2), eps)
+    h0 = k0 / nrm
+    h1 = k1 / nrm
+    h2 = k2 / nrm
+    a = q0 * h0 + q1 * h1 + q2 * h2
+    f = sm1 * min(a, zero)
+    out[b, n, 0, c] += inv_k * (q0 + f * h0)
+    out[b, n, 1, c] += inv_k * (q1 + f * h1)
+    out[b, n, 2, c] += inv_k * (q2 + f * h2)
+
+
+@numba.njit(**_JIT)
 def edge_lna_mean_fwd(src, dst, nbr, consts, out):
     """out += mean over the K neighbours of VN-LeakyReLU(q along k).
 
@@ -68,21 +82,12 @@ def edge_lna_mean_fwd(src, dst, nbr, consts, out):
             for s in range(k_count):
                 j = nbr[b, n, s]
                 for c in range(c_count):
-                    q0 = src[b, j, 0, c] + dst[b, n, 0, c]
-                    q1 = src[b, j, 1, c] + dst[b, n, 1, c]
-                    q2 = src[b, j, 2, c] + dst[b, n, 2, c]
-                    k0 = src[b, j, 0, c_count + c] + dst[b, n, 0, c_count + c]
-                    k1 = src[b, j, 1, c_count + c] + dst[b, n, 1, c_count + c]
-                    k2 = src[b, j, 2, c_count + c] + dst[b, n, 2, c_count + c]
-                    nrm = max(np.sqrt(k0 * k0 + k1 * k1 + k2 * k2), eps)
-                    h0 = k0 / nrm
-                    h1 = k1 / nrm
-                    h2 = k2 / nrm
-                    a = q0 * h0 + q1 * h1 + q2 * h2
-                    f = sm1 * min(a, zero)
-                    out[b, n, 0, c] += inv_k * (q0 + f * h0)
-                    out[b, n, 1, c] += inv_k * (q1 + f * h1)
-                    out[b, n, 2, c] += inv_k * (q2 + f * h2)
+                    _act_mean_add(src[b, j, 0, c] + dst[b, n, 0, c], src[b, j, 1, c] + dst[b, n, 1, c],
+                                  src[b, j, 2, c] + dst[b, n, 2, c],
+                                  src[b, j, 0, c_count + c] + dst[b, n, 0, c_count + c],
+                                  src[b, j, 1, c_count + c] + dst[b, n, 1, c_count + c],
+                                  src[b, j, 2, c_count + c] + dst[b, n, 2, c_count + c],
+                                  sm1, inv_k, eps, zero, out, b, n, c)
 
 
 @numba.njit(**_JIT)
@@ -211,17 +216,8 @@ def first_edge_lna_mean_fwd(xyz, nbr, w_t, u_t, consts, out):
                 _first_edge(xyz, b, n, nbr[b, n, s], y, eps)
                 _first_edge_qk(y, w_t, u_t, c_count, qk)
                 for c in range(c_count):
-                    q0, q1, q2 = qk[0, c], qk[1, c], qk[2, c]
-                    k0, k1, k2 = qk[0, c_count + c], qk[1, c_count + c], qk[2, c_count + c]
-                    nrm = max(np.sqrt(k0 * k0 + k1 * k1 + k2 * k2), eps)
-                    h0 = k0 / nrm
-                    h1 = k1 / nrm
-                    h2 = k2 / nrm
-                    a = q0 * h0 + q1 * h1 + q2 * h2
-                    f = sm1 * min(a, zero)
-                    out[b, n, 0, c] += inv_k * (q0 + f * h0)
-                    out[b, n, 1, c] += inv_k * (q1 + f * h1)
-                    out[b, n, 2, c] += inv_k * (q2 + f * h2)
+                    _act_mean_add(qk[0, c], qk[1, c], qk[2, c], qk[0, c_count + c], qk[1, c_count + c],
+                                  qk[2, c_count + c], sm1, inv_k, eps, zero, out, b, n, c)
 
 
 @numba.njit(**_JIT)
