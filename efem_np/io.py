@@ -54,3 +54,184 @@ def atomic_write(path, mode: str = "wb"):
             os.fsync(dfd)
         finally:
             os.close(dfd)
+
+
+# -- scene files and point clouds (the benchmark's scene generator, `segment` and `eval`) ---------
+# The scene-file contract is in the design's architecture.md: `points` (N, 3) float32, optional
+# `normals`, `instance` (N,) int32 with -1 for background, `semantic` (N,) int32 with 0 for
+# background, `category` (str) or `categories` (list), `setup`, `seed`, and the optional
+# `object_names`, `object_poses` (K, 4, 4) and `object_scales` (K,). Other arrays pass through.
+
+__all__ += ["read_scene", "write_scene", "read_points", "POINT_CLOUD_SUFFIXES"]
+
+POINT_CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts", ".npy", ".npz")
+"""File types `read_points` reads (a .npz is read as a scene file)."""
+
+_SCENE_OPTIONAL = ("object_names", "object_poses", "object_scales")
+
+
+def _scene_arrays(scene: dict, where: str) -> dict:
+    """Check a scene mapping against the contract and return new arrays in the contract's dtypes."""
+    import numpy as np
+
+    def fail(msg):
+        raise ValueError(f"{where}: {msg}")
+
+    for key in ("points", "instance", "semantic"):
+        if key not in scene:
+            fail(f"the scene has no `{key}`; a scene needs points, instance and semantic")
+    pts = np.array(scene["points"], dtype=np.float32, copy=True)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        fail(f"`points` must be (N, 3); got shape {pts.shape}")
+    if not np.isfinite(pts).all():
+        fail("`points` must be finite")
+    n = len(pts)
+    out = {"points": pts}
+    if scene.get("normals") is not None:
+        nrm = np.array(scene["normals"], dtype=np.float32, copy=True)
+        if nrm.shape != (n, 3):
+            fail(f"`normals` must be (N, 3) with N = {n}, as `points`; got shape {nrm.shape}")
+        out["normals"] = nrm
+    for key, low in (("instance", -1), ("semantic", 0)):
+        a = np.asarray(scene[key])
+        if a.shape != (n,) or a.dtype.kind not in "iu":
+            fail(f"`{key}` must be ({n},) integers, one per point; got shape {a.shape} of {a.dtype}")
+        if n and a.min() < low:
+            fail(f"`{key}` must be >= {low}; got {a.min()}")
+        out[key] = a.astype(np.int32)
+    cats = scene.get("categories")
+    cat = scene.get("category")
+    if cats is None and cat is None:
+        fail("the scene needs a `category` (str) or `categories` (list of str)")
+    if cats is not None:
+        cats = [str(c) for c in np.atleast_1d(np.asarray(cats))]
+        out["categories"] = np.array(cats, dtype=str)
+        n_cls = len(cats)
+    else:
+        out["category"] = np.array(str(np.asarray(cat).item() if isinstance(cat, np.ndarray) else cat))
+        n_cls = 1
+    if n and out["semantic"].max() > n_cls:
+        fail(f"`semantic` holds {out['semantic'].max()} but there are only {n_cls} categories")
+    out["setup"] = np.array(str(scene.get("setup", "")))
+    seed = scene.get("seed", -1)
+    out["seed"] = np.array(int(np.asarray(seed).item()), dtype=np.int64)
+    k = int(out["instance"].max()) + 1 if n else 0
+    for key in _SCENE_OPTIONAL:
+        if scene.get(key) is None:
+            continue
+        a = np.asarray(scene[key])
+        shape = {"object_names": (None,), "object_poses": (None, 4, 4), "object_scales": (None,)}[key]
+        if a.ndim != len(shape) or a.shape[1:] != shape[1:] or len(a) < k:
+            fail(f"`{key}` must be ({k}{', 4, 4' if key == 'object_poses' else ''}), one per instance; "
+                 f"got shape {a.shape}")
+        out[key] = a.astype(str) if key == "object_names" else a.astype(np.float64)
+    for key, value in scene.items():  # extras (cameras, distractor boxes, ...) pass through unchecked
+        if key not in out and key not in ("category", "categories") and value is not None:
+            a = np.asarray(value)
+            if a.dtype == object:
+                fail(f"`{key}` cannot be stored without pickling (an object array)")
+            out[key] = a
+    return out
+
+
+def write_scene(path, scene=None, **fields) -> None:
+    """Write a scene file (.npz, the scene-file contract), atomically.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The target; its folder must exist.
+    scene : mapping, optional
+        The fields (`read_scene`'s result, or `efem_np.scenes.make_scene`'s).
+    **fields
+        Fields given as keywords; they override those in `scene`.
+
+    The arrays are checked against the contract (shapes, one label per point, -1/0 for background)
+    and stored compressed without pickling, so any NumPy reads them back.
+    """
+    import numpy as np
+
+    merged = dict(scene or {})
+    merged.update(fields)
+    arrays = _scene_arrays(merged, f"write_scene({str(path)!r})")
+    with atomic_write(path) as f:
+        np.savez_compressed(f, **arrays)
+
+
+def read_scene(path) -> dict:
+    """Read a scene file (.npz) and check it against the scene-file contract.
+
+    Returns
+    -------
+    dict
+        ``points`` (N, 3) float32, ``normals`` (N, 3) float32 or absent, ``instance`` and
+        ``semantic`` (N,) int32, ``categories`` (list of str: ``[category]`` for a single-category
+        scene, whose ``category`` is kept as well), ``setup`` (str), ``seed`` (int), the optional
+        object fields and any extra arrays the file holds.
+    """
+    import numpy as np
+
+    p = pathlib.Path(os.fspath(path))
+    if not p.is_file():
+        raise FileNotFoundError(f"scene file {str(p)!r} does not exist")
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            raw = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"scene file {str(p)!r} is not a readable .npz: {exc}") from exc
+    arrays = _scene_arrays(raw, f"scene file {str(p)!r}")
+    scene = dict(arrays)
+    scene["setup"] = str(arrays["setup"])
+    scene["seed"] = int(arrays["seed"])
+    if "category" in arrays:
+        scene["category"] = str(arrays["category"])
+        scene["categories"] = [scene["category"]]
+    else:
+        scene["categories"] = [str(c) for c in arrays["categories"]]
+    return scene
+
+
+def read_points(path):
+    """Read a point cloud: .ply/.pcd/.xyz/.xyzn/.pts through Open3D, raw .npy, or a scene .npz.
+
+    Parameters
+    ----------
+    path : str or path-like
+        A .npy holds an (N, 3) array of points or (N, 6) of points and normals.
+
+    Returns
+    -------
+    points : (N, 3) float32
+    normals : (N, 3) float32 or None
+    """
+    import numpy as np
+
+    p = pathlib.Path(os.fspath(path))
+    if not p.is_file():
+        raise FileNotFoundError(f"point cloud file {str(p)!r} does not exist")
+    ext = p.suffix.lower()
+    if ext not in POINT_CLOUD_SUFFIXES:
+        raise ValueError(f"point cloud file {str(p)!r} has an unsupported extension {ext!r}; "
+                         f"supported: {', '.join(POINT_CLOUD_SUFFIXES)}")
+    if ext == ".npz":
+        scene = read_scene(p)
+        return scene["points"], scene.get("normals")
+    if ext == ".npy":
+        try:
+            a = np.load(p, allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"point cloud file {str(p)!r} is not a readable .npy: {exc}") from exc
+        if a.ndim != 2 or a.shape[1] not in (3, 6) or a.dtype.kind not in "iuf":
+            raise ValueError(f"point cloud file {str(p)!r} must hold an (N, 3) or (N, 6) numeric array; "
+                             f"got shape {a.shape} of {a.dtype}")
+        a = a.astype(np.float32)
+        return np.ascontiguousarray(a[:, :3]), (np.ascontiguousarray(a[:, 3:]) if a.shape[1] == 6 else None)
+    import open3d as o3d
+
+    pcd = o3d.io.read_point_cloud(str(p))
+    pts = np.asarray(pcd.points, dtype=np.float32)
+    if len(pts) == 0:
+        raise ValueError(f"point cloud file {str(p)!r} holds no points (unreadable, empty, or a mesh "
+                         f"without vertices)")
+    normals = np.asarray(pcd.normals, dtype=np.float32) if pcd.has_normals() else None
+    return pts, normals
