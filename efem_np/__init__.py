@@ -12,6 +12,7 @@ from .config import NetworkConfig
 from .nn import Decoder, Encoder, Latent, parameter_shapes, random_parameters
 from .nn.weights import WeightFile, WeightFileError, load_weights, read_header, save_weights
 from .prior import ShapePrior, load_prior, shipped_priors
+from .segmentation import Segmentation, segment
 
 __all__ = [
     "NetworkConfig",
@@ -28,4 +29,6 @@ __all__ = [
     "ShapePrior",
     "load_prior",
     "shipped_priors",
+    "segment",
+    "Segmentation",
 ]

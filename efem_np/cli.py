@@ -226,6 +226,66 @@ def _cmd_train(args) -> int:
     return 0
 
 
+# -- segment ---------------------------------------------------------------------------------------
+
+def _add_segment(subparsers) -> None:
+    p = subparsers.add_parser(
+        "segment", help="find every instance of the prior categories in a scene point cloud",
+        description="Segment a scene with EFEM: every instance of the requested priors' categories, with a "
+                    "mask, a confidence, a pose and a mesh. Writes the result file (labels, masks, scores, "
+                    "categories, rotations, translations, scales, bbox_extents) and prints a summary.")
+    p.add_argument("scene", metavar="SCENE",
+                   help="scene file: .npz (points, optional normals), .npy (N,3)/(N,6), or .ply/.pcd/.xyz")
+    p.add_argument("--prior", action="append", metavar="NAME_OR_FILE",
+                   help="a shipped prior name or a weight file; repeat for several (default: mug)")
+    p.add_argument("--out", metavar="RESULT.npz", help="result file to write (default: <SCENE stem>.result.npz "
+                                                       "next to the scene)")
+    p.add_argument("--mesh-dir", metavar="DIR", help="also write one PLY mesh per instance into DIR")
+    p.add_argument("--preset", metavar="NAME_OR_FILE", help="solver preset for every prior (default: each "
+                                                            "prior's own, e.g. mug)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="settings",
+                   help="override one solver setting (YAML value, e.g. init_count=[200]); repeatable")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default: 0)")
+    p.add_argument("--up-axis", choices=("x", "y", "z"), default="z", help="the scene's up axis (default: z)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_segment)
+
+
+def _cmd_segment(args) -> int:
+    import time
+    from pathlib import Path
+
+    from .segmentation import segment
+    from .solver.config import load_preset, parse_override
+
+    start = time.perf_counter()
+    scene = Path(args.scene)
+    if not scene.is_file():
+        raise FileNotFoundError(f"scene file {args.scene} does not exist")
+    out = Path(args.out) if args.out else scene.with_name(scene.stem + ".result.npz")
+    if out.suffix != ".npz":
+        raise ValueError(f"--out must be a .npz file; got {str(out)!r}")
+    if not out.parent.is_dir():
+        raise FileNotFoundError(f"--out folder {out.parent} does not exist")
+    if args.seed < 0:
+        raise ValueError(f"--seed must be >= 0; got {args.seed}")
+    overrides = dict(parse_override(text) for text in args.settings)
+    preset = load_preset(args.preset, overrides) if args.preset else (overrides or None)
+    seg = segment(scene, priors=tuple(args.prior or ("mug",)), preset=preset, seed=args.seed,
+                  progress=not args.quiet, up_axis=args.up_axis)
+    seg.save(out, mesh_dir=args.mesh_dir)
+    seconds = time.perf_counter() - start
+    lines = [f"{scene.name}: {len(seg)} instance{'s' if len(seg) != 1 else ''} in {len(seg.labels)} points, "
+             f"{seconds:.1f} s; wrote {out}"]
+    for k in range(len(seg)):
+        lines.append(f"  {k:3d} {seg.categories[k]:<10} score {seg.scores[k]:.3f}  points {int(seg.masks[k].sum()):6d}"
+                     f"  scale {seg.scales[k]:.3g}  at ({', '.join(f'{v:.3f}' for v in seg.translations[k])})")
+    if args.mesh_dir and len(seg):
+        lines.append(f"meshes in {args.mesh_dir}")
+    print("\n".join(lines))
+    return 0
+
+
 # -- entry point -----------------------------------------------------------------------------------
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -241,6 +301,7 @@ def _build_parser() -> argparse.ArgumentParser:
                                        required=True)
     _add_info(subparsers)
     _add_train(subparsers)
+    _add_segment(subparsers)
     return parser
 
 

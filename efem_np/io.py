@@ -235,3 +235,87 @@ def read_points(path):
                          f"without vertices)")
     normals = np.asarray(pcd.normals, dtype=np.float32) if pcd.has_normals() else None
     return pts, normals
+
+
+# -- result files (written by `efem-np segment` / `Segmentation.save`, read by `eval`) -------------
+# The result-file contract is in the design's architecture.md: `labels` (N,) int32 (-1 background),
+# `masks` (K, N) bool, `scores` (K,) float32, `categories` (K,) str, `rotations` (K, 3, 3),
+# `translations` (K, 3), `scales` (K,) (canonical -> world), `bbox_extents` (K, 3). Extra per-instance
+# arrays (e.g. `score_stationary`, `score_coverage`) may follow; readers ignore what they do not know.
+
+__all__ += ["write_result", "read_result"]
+
+_RESULT_SHAPES = {"scores": (), "categories": (), "rotations": (3, 3), "translations": (3,), "scales": (),
+                  "bbox_extents": (3,)}
+
+
+def _result_arrays(fields: dict, where: str) -> dict:
+    import numpy as np
+
+    def fail(msg):
+        raise ValueError(f"{where}: {msg}")
+
+    for key in ("labels", "masks", *_RESULT_SHAPES):
+        if key not in fields or fields[key] is None:
+            fail(f"the result has no `{key}`")
+    labels = np.asarray(fields["labels"])
+    if labels.ndim != 1 or labels.dtype.kind not in "iu":
+        fail(f"`labels` must be (N,) integers; got shape {labels.shape} of {labels.dtype}")
+    n = len(labels)
+    masks = np.asarray(fields["masks"])
+    if masks.ndim != 2 or masks.shape[1] != n or masks.dtype != bool:
+        fail(f"`masks` must be (K, {n}) bool; got shape {masks.shape} of {masks.dtype}")
+    k = len(masks)
+    if n and (labels.min() < -1 or labels.max() >= k):
+        fail(f"`labels` must lie in -1..{k - 1}; got {labels.min()}..{labels.max()}")
+    out = {"labels": labels.astype(np.int32), "masks": masks}
+    for key, tail in _RESULT_SHAPES.items():
+        a = np.asarray(fields[key])
+        if a.shape != (k, *tail):
+            fail(f"`{key}` must have shape {(k, *tail)}, one per instance; got {a.shape}")
+        if key == "categories":
+            out[key] = a.astype(str) if k else np.zeros(0, dtype="<U1")
+        else:
+            if not np.isfinite(a).all():
+                fail(f"`{key}` must be finite")
+            out[key] = a.astype(np.float32 if key == "scores" else np.float64)
+    for key, value in fields.items():
+        if key not in out and value is not None:
+            a = np.asarray(value)
+            if a.dtype == object:
+                fail(f"`{key}` cannot be stored without pickling (an object array)")
+            out[key] = a
+    return out
+
+
+def write_result(path, **fields) -> None:
+    """Write a result file (.npz, the result-file contract), atomically and compressed.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The target; its folder must exist.
+    **fields
+        ``labels``, ``masks``, ``scores``, ``categories``, ``rotations``, ``translations``,
+        ``scales``, ``bbox_extents`` (see the contract above), plus any extra arrays.
+    """
+    import numpy as np
+
+    arrays = _result_arrays(dict(fields), f"write_result({str(path)!r})")
+    with atomic_write(path) as f:
+        np.savez_compressed(f, **arrays)
+
+
+def read_result(path) -> dict:
+    """Read a result file and check it against the contract; returns a dict of arrays."""
+    import numpy as np
+
+    p = pathlib.Path(os.fspath(path))
+    if not p.is_file():
+        raise FileNotFoundError(f"result file {str(p)!r} does not exist")
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            raw = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError) as exc:
+        raise ValueError(f"result file {str(p)!r} is not a readable .npz: {exc}") from exc
+    return _result_arrays(raw, f"result file {str(p)!r}")

@@ -1,0 +1,39 @@
+# Real chairs: the authors' real_chairs_{z,so3,pile} configs (reference §5.3).
+# Lengths marked (m) are metres; sdf thresholds are canonical units (fractions of the object size).
+description: "real chair scenes (authors' real_chairs_* configs)"
+phase1_steps: 15
+phase2_steps: 5
+episodes: 1
+init_count: [100]
+init_radius: 0.35            # (m)
+init_crop: sphere
+error_radius: 0.65           # (m) E-step neighbourhood radius around the proposal centre
+background_omega: 1.0e-4
+joint_omega: 1.0e-4
+schedule_end_step: 10
+sdf_k: [5.0, 20.0]
+sdf_th: [0.2, 0.15]
+normal_k: [0.002, 0.003]     # per degree
+normal_th: [120.0, 70.0]     # degrees
+min_proposal_size: 300
+dedup_iou: 0.8
+dedup_sdf_th: 0.04
+joint_dedup_iou: 0.7
+joint_dedup_sdf_th: 0.04
+inclusion_th: 0.8
+output_sdf_th: 0.05
+output_normal_th: 180.0
+stationary_sdf_th: 0.04
+stationary_angle_th: 45.0
+coverage_sdf_th: 0.04
+coverage_angle_th: 45.0
+retrieval_inlier_th: 0.05
+retrieval_k: [23, 1, 1]      # candidates from z_inv, PCA projection, both
+n_store: 30000
+icp_iterations: 3
+scale_radial: [0.125, 0.6]   # (m) radius about the up axis
+scale_height: [0.0, 0.9]     # (m) half height along the up axis
+orientation_range: [0.0, 180.0]
+confidence_coverage_th: 0.4
+mesh_resolution: 128
+mesh_coarse: 32

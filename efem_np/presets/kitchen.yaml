@@ -1,0 +1,39 @@
+# Kitchen objects: the authors' sapien_kit4cates_* configs (reference §5.3).
+# Lengths marked (m) are metres; sdf thresholds are canonical units (fractions of the object size).
+description: "synthetic kitchen scenes: mug, bowl, bottle, can (authors' sapien_kit4cates_* configs)"
+phase1_steps: 15
+phase2_steps: 5
+episodes: 1
+init_count: [400]
+init_radius: 0.07            # (m)
+init_crop: sphere
+error_radius: 0.15           # (m) E-step neighbourhood radius around the proposal centre
+background_omega: 1.0e-4
+joint_omega: 1.0e-4
+schedule_end_step: 10
+sdf_k: [3.0, 30.0]
+sdf_th: [0.1, 0.1]
+normal_k: [0.003, 0.006]     # per degree
+normal_th: [90.0, 60.0]      # degrees
+min_proposal_size: 300
+dedup_iou: 0.7
+dedup_sdf_th: 0.04
+joint_dedup_iou: 0.7
+joint_dedup_sdf_th: 0.04
+inclusion_th: 0.8
+output_sdf_th: 0.04
+output_normal_th: 180.0
+stationary_sdf_th: 0.03
+stationary_angle_th: 30.0
+coverage_sdf_th: 0.03
+coverage_angle_th: 30.0
+retrieval_inlier_th: 0.04
+retrieval_k: [10, 3, 3]      # candidates from z_inv, PCA projection, both
+n_store: 5000
+icp_iterations: 3
+scale_radial: [0.03, 0.13]   # (m) radius about the up axis
+scale_height: [0.01, 0.3]    # (m) half height along the up axis
+orientation_range: [0.0, 180.0]
+confidence_coverage_th: 0.4
+mesh_resolution: 128
+mesh_coarse: 32

@@ -1,0 +1,368 @@
+"""`segment`: every instance of the requested categories in a scene point cloud.
+
+    >>> seg = efem_np.segment("scene.npz", priors=("mug",), seed=0)
+    >>> seg.labels                  # (N,) int32 in input order, -1 = background
+    >>> seg.masks, seg.scores       # (K, N) bool, (K,) confidences
+    >>> seg.meshes[0]               # trimesh.Trimesh in world coordinates
+    >>> seg.save("result.npz")      # the result-file contract
+
+Input handling, decided once here:
+
+- **Non-finite rows** (NaN or inf in a point or its normal) are dropped with a `UserWarning`
+  naming their count; they get label −1 and are False in every mask, so the outputs keep the input
+  length and order. The scene is never refused for them (depth sensors emit NaN for missing
+  returns).
+- **Too few points**: a cloud with fewer finite points than the smallest instance the presets
+  accept (``min_proposal_size``, 300 for every shipped preset) raises ValueError: it cannot hold
+  an object.
+- **Normals**: given normals are normalised; zero-length ones, or all of them when none are
+  given, are estimated with Open3D — ``estimate_normals`` with a hybrid search (radius 5 × the
+  median nearest-neighbour spacing, at most 30 neighbours), then oriented towards a viewpoint far
+  above the scene's centroid (along ``up_axis``), as for a camera looking down at a table. On the
+  development scenes this agrees in sign with the true outward normals for ~80 % of all points
+  (~70 % of object points); Open3D's ``orient_normals_consistent_tangent_plane`` took 3–4 s and
+  was no better (53–73 % on objects). Give normals when you have them.
+- **Order**: the solver works on the points sorted lexicographically by (point, normal), and maps
+  its results back, so permuting the input permutes the labels and masks and changes nothing else.
+- Inputs are never modified.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Segmentation", "segment"]
+
+log = logging.getLogger(__name__)
+
+_UP = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
+_FILE_SUFFIXES = (".npz", ".npy", ".ply", ".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts")
+
+
+class Segmentation:
+    """The instances found in one scene, most confident first.
+
+    Attributes
+    ----------
+    labels : (N,) int32
+        Instance of each input point (the most confident instance whose mask holds it), −1 for
+        background, in input order.
+    masks : (K, N) bool
+        Instance masks (they may overlap; AP is computed on these).
+    scores : (K,) float32
+        Confidence C = S1 · min(S2, δ_C) / δ_C, decreasing.
+    categories : (K,) str
+        The category of each instance (its prior's category).
+    rotations : (K, 3, 3), translations : (K, 3), scales : (K,)
+        Canonical → world similarity: ``x_world = scale · R · x_canonical + t``.
+    bbox_extents : (K, 3)
+        Full side lengths (m) of the instance's reconstructed surface along its canonical axes.
+    stationarity, coverage : (K,) float32
+        The two factors of the confidence (S1, S2).
+    points : (N, 3) float32
+        The input points, NaN in the rows that were dropped as non-finite.
+    timings : dict of str → seconds
+    """
+
+    def __init__(self, *, labels, masks, scores, categories, rotations, translations, scales, bbox_extents,
+                 stationarity=None, coverage=None, points=None, meshes=None, timings=None):
+        k = len(scores)
+        self.labels = np.asarray(labels, dtype=np.int32)
+        self.masks = np.asarray(masks, dtype=bool).reshape(k, len(self.labels))
+        self.scores = np.asarray(scores, dtype=np.float32)
+        self.categories = np.asarray(categories, dtype=str).reshape(k)
+        self.rotations = np.asarray(rotations, dtype=np.float64).reshape(k, 3, 3)
+        self.translations = np.asarray(translations, dtype=np.float64).reshape(k, 3)
+        self.scales = np.asarray(scales, dtype=np.float64).reshape(k)
+        self.bbox_extents = np.asarray(bbox_extents, dtype=np.float64).reshape(k, 3)
+        self.stationarity = np.zeros(k, np.float32) if stationarity is None else np.asarray(stationarity, np.float32)
+        self.coverage = np.zeros(k, np.float32) if coverage is None else np.asarray(coverage, np.float32)
+        self.points = None if points is None else np.asarray(points, dtype=np.float32)
+        self._meshes = meshes
+        self.timings = dict(timings or {})
+
+    def __len__(self) -> int:
+        return len(self.scores)
+
+    def __repr__(self) -> str:
+        cats = ", ".join(f"{c}:{s:.2f}" for c, s in zip(self.categories, self.scores))
+        return f"Segmentation({len(self)} instances in {len(self.labels)} points: [{cats}])"
+
+    @property
+    def poses(self) -> np.ndarray:
+        """(K, 4, 4) canonical → world matrices (rotation and translation; scale in `scales`)."""
+        out = np.tile(np.eye(4), (len(self), 1, 1))
+        out[:, :3, :3] = self.rotations
+        out[:, :3, 3] = self.translations
+        return out
+
+    @property
+    def meshes(self) -> list:
+        """Reconstructed surfaces (trimesh, world frame), one per instance.
+
+        They are the meshes the rejection stage extracted (needed for coverage anyway), kept with
+        the result; a `Segmentation` built from a result file has none (empty list) unless the
+        meshes were given.
+        """
+        return list(self._meshes or [])
+
+    def to_open3d(self):
+        """An `open3d.geometry.PointCloud` of the finite input points, coloured by instance.
+
+        Background points are grey; instance k gets the k-th colour of matplotlib's tab20 cycle.
+        """
+        import open3d as o3d
+
+        if self.points is None:
+            raise ValueError("this Segmentation holds no points (it was read from a result file)")
+        finite = np.isfinite(self.points).all(axis=1)
+        palette = np.array(_TAB20, dtype=np.float64) / 255.0
+        colours = np.full((len(self.points), 3), 0.6)
+        fg = self.labels >= 0
+        colours[fg] = palette[self.labels[fg] % len(palette)]
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(self.points[finite].astype(np.float64)))
+        pcd.colors = o3d.utility.Vector3dVector(colours[finite])
+        return pcd
+
+    def save(self, path, *, mesh_dir=None) -> None:
+        """Write the result file (``efem_np.io.write_result``); with `mesh_dir`, also one PLY per instance."""
+        from .io import write_result
+
+        write_result(path, labels=self.labels, masks=self.masks, scores=self.scores, categories=self.categories,
+                     rotations=self.rotations, translations=self.translations, scales=self.scales,
+                     bbox_extents=self.bbox_extents, score_stationary=self.stationarity,
+                     score_coverage=self.coverage)
+        if mesh_dir is not None:
+            self.save_meshes(mesh_dir, stem=Path(os.fspath(path)).stem)
+
+    def save_meshes(self, folder, *, stem: str = "instance") -> list[Path]:
+        """Write ``<stem>_<k:03d>_<category>.ply`` per instance into `folder` (created if needed)."""
+        from .io import atomic_write
+
+        folder = Path(os.fspath(folder))
+        folder.mkdir(parents=True, exist_ok=True)
+        written = []
+        for k, mesh in enumerate(self.meshes):
+            target = folder / f"{stem}_{k:03d}_{self.categories[k]}.ply"
+            with atomic_write(target) as f:
+                mesh.export(f, file_type="ply")
+            written.append(target)
+        return written
+
+
+# matplotlib's tab20 (without its greys), for instance colours
+_TAB20 = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
+          (227, 119, 194), (188, 189, 34), (23, 190, 207), (174, 199, 232), (255, 187, 120), (152, 223, 138),
+          (255, 152, 150), (197, 176, 213), (196, 156, 148), (247, 182, 210), (219, 219, 141), (158, 218, 229)]
+
+
+# -- inputs ------------------------------------------------------------------------------------------
+
+def _read_input(path: Path):
+    """(points, normals or None) of a scene or point-cloud file (non-finite rows kept)."""
+    if not path.is_file():
+        raise FileNotFoundError(f"point cloud file {str(path)!r} does not exist")
+    ext = path.suffix.lower()
+    if ext not in _FILE_SUFFIXES:
+        raise ValueError(f"The parameter `points` must be an array, a point cloud or a file with one of the "
+                         f"suffixes {', '.join(_FILE_SUFFIXES)}; got {str(path)!r}")
+    if ext == ".npz":
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if "points" not in z.files:
+                    raise ValueError(f"scene file {str(path)!r} has no `points` array (it holds {z.files})")
+                return z["points"], (z["normals"] if "normals" in z.files else None)
+        except (OSError, EOFError) as exc:
+            raise ValueError(f"scene file {str(path)!r} is not a readable .npz: {exc}") from exc
+    if ext == ".npy":
+        try:
+            return np.load(path, allow_pickle=False), None
+        except (OSError, ValueError, EOFError) as exc:
+            raise ValueError(f"point cloud file {str(path)!r} is not a readable .npy: {exc}") from exc
+    import open3d as o3d
+
+    pcd = o3d.io.read_point_cloud(str(path))
+    if len(pcd.points) == 0:
+        raise ValueError(f"point cloud file {str(path)!r} holds no points (unreadable or empty)")
+    return np.asarray(pcd.points), (np.asarray(pcd.normals) if pcd.has_normals() else None)
+
+
+def estimate_normals(points: np.ndarray, up, *, max_nn: int = 30, radius_factor: float = 5.0) -> np.ndarray:
+    """Open3D normals oriented towards a viewpoint far above the centroid (see the module docstring)."""
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    spacing = float(np.median(np.asarray(pcd.compute_nearest_neighbor_distance())))
+    radius = radius_factor * spacing if spacing > 0 else 0.01
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=max_nn))
+    extent = float(np.ptp(points, axis=0).max()) if len(points) else 1.0
+    viewpoint = np.asarray(points, np.float64).mean(axis=0) + 10.0 * max(extent, 1e-3) * np.asarray(up)
+    pcd.orient_normals_towards_camera_location(viewpoint)
+    normals = np.asarray(pcd.normals, dtype=np.float32)
+    length = np.linalg.norm(normals, axis=1)
+    # Isolated points have no neighbourhood to fit: give them the up direction.
+    normals[~(length > 0.5)] = np.asarray(up, np.float32)
+    return normals
+
+
+def _load_priors(priors):
+    from .prior import ShapePrior, load_prior
+
+    if isinstance(priors, (str, os.PathLike, ShapePrior)):
+        priors = (priors,)
+    try:
+        items = list(priors)
+    except TypeError:
+        raise TypeError(f"The parameter `priors` must be a prior name, a path, a ShapePrior or a sequence of "
+                        f"them; got {type(priors).__name__}") from None
+    if not items:
+        raise ValueError("The parameter `priors` must name at least one prior; got an empty sequence")
+    loaded, names = [], []
+    for item in items:
+        if isinstance(item, ShapePrior):
+            prior = item
+        elif isinstance(item, (str, os.PathLike)):
+            try:
+                prior = load_prior(item)
+            except ValueError as exc:
+                if "`name_or_path`" not in str(exc):
+                    raise
+                raise ValueError(f"The parameter `priors` names an unknown prior {os.fspath(item)!r}: "
+                                 + str(exc).split("; got")[0].split("must be ", 1)[-1]) from None
+        else:
+            raise TypeError(f"The parameter `priors` must hold prior names, paths or ShapePrior objects; got "
+                            f"{type(item).__name__}")
+        loaded.append(prior)
+        cats = prior.categories
+        names.append(cats[0] if len(cats) == 1 else prior.name)
+    if len(set(names)) != len(names):
+        raise ValueError(f"The parameter `priors` must not repeat a category; got {names}")
+    return loaded, names
+
+
+def _configs(preset, priors, names):
+    """One SolverConfig per prior (see `segment`)."""
+    from collections.abc import Mapping
+
+    from .solver.config import SolverConfig, load_preset, preset_names
+
+    shipped = set(preset_names())
+
+    def default_for(prior, name):
+        for candidate in (name, prior.name):
+            if candidate in shipped:
+                return candidate
+        return "mug"
+
+    defaults = [default_for(p, n) for p, n in zip(priors, names)]
+    if isinstance(preset, Mapping) and preset and all(k in names for k in preset):
+        return [load_preset(preset.get(n), default=d) for n, d in zip(names, defaults)]
+    if preset is None or isinstance(preset, Mapping):
+        return [load_preset(preset, default=d) for d in defaults]
+    if isinstance(preset, (str, os.PathLike, SolverConfig)):
+        cfg = load_preset(preset)
+        return [cfg] * len(priors)
+    raise TypeError(f"The parameter `preset` must be None, a preset name, a path, a mapping or a SolverConfig; "
+                    f"got {type(preset).__name__}")
+
+
+def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress: bool = False,
+            up_axis: str = "z") -> Segmentation:
+    """Find every instance of the prior categories in a scene (EFEM, reference §3).
+
+    Parameters
+    ----------
+    points : (N, 3) or (N, 6) array_like, Open3D point cloud, or path
+        Scene points in metres (with normals as columns 3–6 or in the point cloud), or a file:
+        a scene .npz (``points`` and optional ``normals``), .npy, or .ply/.pcd/.xyz read by Open3D.
+    normals : (N, 3) array_like, optional
+        Outward (towards the sensor) normals. Estimated with Open3D when absent (see the module
+        docstring).
+    priors : sequence of str, path or ShapePrior
+        Shipped prior names (``efem_np.shipped_priors()``), weight files, or loaded priors. Several
+        priors solve jointly in phase 2.
+    preset : None, str, path, mapping or SolverConfig
+        None: each prior's own preset (the preset named like its category, else ``mug``). A name
+        or path: that preset for every prior. A mapping of settings: overrides on top of each
+        prior's preset (``{"init_count": [200]}``); a mapping from category names to any of the
+        above: per prior. Unknown settings raise ValueError naming them.
+    seed : int, np.random.Generator or None
+        Randomness of the proposals and samples. The same inputs and seed give identical results
+        on any thread count (``EFEM_NP_THREADS``).
+    progress : bool
+        A tqdm bar on stderr.
+    up_axis : {'z', 'y', 'x'}
+        The scene's up axis (cylinder crops, orientation checks, normal orientation).
+
+    Returns
+    -------
+    Segmentation
+    """
+    from ._validate import as_point_cloud, as_rng, check_choice
+    from .solver.solve import solve
+
+    start = time.perf_counter()
+    check_choice(up_axis, "up_axis", tuple(_UP))
+    up = np.asarray(_UP[up_axis])
+    rng = as_rng(seed)
+    prior_objs, names = _load_priors(priors)
+    configs = _configs(preset, prior_objs, names)
+
+    if isinstance(points, (str, os.PathLike)):
+        file_points, file_normals = _read_input(Path(os.fspath(points)))
+        if normals is None:
+            normals = file_normals
+        points = file_points
+    min_points = max(c.min_proposal_size for c in configs)
+    cloud = as_point_cloud(points, "points", normals=normals, dtype=np.float32, min_points=1,
+                           finite="drop", zero_normals="mask")
+    n_input = len(cloud.keep)
+    dropped = n_input - len(cloud.points)
+    if dropped:
+        warnings.warn(f"segment: dropped {dropped} of {n_input} points with NaN or inf coordinates or normals; "
+                      f"they are labelled background", UserWarning, stacklevel=2)
+    if len(cloud.points) < min_points:
+        raise ValueError(f"The parameter `points` must hold at least {min_points} finite points (the smallest "
+                         f"instance the preset accepts, `min_proposal_size`); got {len(cloud.points)}")
+    pts = cloud.points
+    nrm = cloud.normals
+    if nrm is None or not cloud.normals_valid.all():
+        estimated = estimate_normals(pts, up)
+        if nrm is None:
+            nrm = estimated
+        else:
+            bad = ~cloud.normals_valid
+            warnings.warn(f"segment: {int(bad.sum())} zero-length normals were re-estimated with Open3D",
+                          UserWarning, stacklevel=2)
+            nrm = nrm.copy()
+            nrm[bad] = estimated[bad]
+    t_prepare = time.perf_counter() - start
+
+    order = np.lexsort(np.concatenate([pts, nrm], axis=1).T[::-1])
+    result = solve(pts[order], nrm[order], prior_objs, configs, up=up, rng=rng, progress=progress)
+
+    k = len(result.scores)
+    # Most confident first; ties keep the acceptance order (stable sort).
+    rank = np.argsort(-result.scores, kind="stable")
+    kept_rows = np.flatnonzero(cloud.keep)
+    masks = np.zeros((k, n_input), dtype=bool)
+    for row, i in enumerate(rank):
+        masks[row, kept_rows[order[result.masks[i]]]] = True
+    labels = np.full(n_input, -1, dtype=np.int32)
+    for row in range(k - 1, -1, -1):                     # the most confident instance wins
+        labels[masks[row]] = row
+    timings = {"prepare": t_prepare, **result.timings, "total": time.perf_counter() - start}
+    raw_points = np.full((n_input, 3), np.nan, dtype=np.float32)
+    raw_points[kept_rows] = pts
+    return Segmentation(labels=labels, masks=masks, scores=result.scores[rank],
+                        categories=[names[result.prior_index[i]] for i in rank],
+                        rotations=result.rotations[rank], translations=result.translations[rank],
+                        scales=result.scales[rank], bbox_extents=result.bbox_extents[rank],
+                        stationarity=result.s1[rank], coverage=result.coverage[rank], points=raw_points,
+                        meshes=[result.meshes[i] for i in rank], timings=timings)

@@ -1,0 +1,292 @@
+"""Solver hyper-parameters (`SolverConfig`) and the per-category YAML presets.
+
+Presets live in ``efem_np/presets/<name>.yaml`` and mirror the authors' inference configs
+(reference §5.3):
+
+=================  ============================================================
+``mug``            real mug scenes (``real_mugs_*``, the demo)
+``mug_synthetic``  synthetic mug scenes (``sapien_mugs_*``)
+``kitchen``        mug, bowl, bottle, can (``sapien_kit4cates_*``)
+``chair``          real chair scenes (``real_chairs_*``)
+``chair_synthetic`` synthetic chairs (``sapien_chairs_*``)
+``chair_scannet``  ScanNet chairs (cylinder crops, 3 episodes, upright only)
+=================  ============================================================
+
+    >>> cfg = load_preset("mug")                                   # a shipped preset
+    >>> cfg = load_preset("mug", {"init_count": [200]})             # with overrides
+    >>> cfg = load_preset("my_preset.yaml")                         # any YAML file
+    >>> cfg.replace(phase2_steps=0)
+
+Lengths named in metres (radii, scale-check ranges) are scene units; every SDF threshold is in the
+prior's canonical units (a fraction of the object's size), as in the authors' code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+__all__ = ["SolverConfig", "load_preset", "preset_names", "parse_override"]
+
+PRESET_DIR = Path(__file__).resolve().parent.parent / "presets"
+
+_PAIRS = ("sdf_k", "sdf_th", "normal_k", "normal_th", "scale_radial", "scale_height", "orientation_range")
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """Every number of one prior's EM solve (reference §3 and §5.3).
+
+    Parameters
+    ----------
+    phase1_steps, phase2_steps : int
+        EM steps of the independent phase and of the joint phase (15 and 5).
+    episodes : int
+        Rounds of initialise → solve → accept; later rounds start only on unassigned points.
+    init_count : tuple of int
+        Initial proposals per episode (the last value repeats for further episodes).
+    init_radius : float
+        Radius of the initial crops (m).
+    init_crop : {'sphere', 'cylinder'}
+        Ball crops, or vertical cylinders (distance measured perpendicular to the up axis).
+    error_radius : float
+        Radius of each proposal's E-step neighbourhood around its centre (m).
+    background_omega, joint_omega : float
+        Ω of the phase-1 Bernoulli and of the phase-2 categorical (background weight).
+    schedule_end_step : int
+        Global step at which the truncated-linear schedules reach their end values.
+    sdf_k, sdf_th, normal_k, normal_th : (start, end)
+        E-step weight W = exp(−(k_sdf·|sdf| [|sdf| ≤ th_sdf, else 100] + k_nrm·deg [deg ≤ th_nrm,
+        else 100])); sdf in canonical units, deg in degrees.
+    min_proposal_size : int
+        A proposal with fewer inlier points is removed.
+    dedup_iou, dedup_sdf_th : float
+        Phase-1 duplicate removal: masks |sdf| < dedup_sdf_th, duplicates at IoU ≥ dedup_iou.
+    joint_dedup_iou, joint_dedup_sdf_th, inclusion_th : float
+        The same across all priors in phase 2, plus inclusion removal (contained share > inclusion_th).
+    output_sdf_th, output_normal_th : float
+        Output mask: |sdf| < output_sdf_th and normal angle < output_normal_th.
+    stationary_sdf_th, stationary_angle_th : float
+        S1: share of the M-step samples within these sdf (canonical) and angle (deg) thresholds.
+    coverage_sdf_th, coverage_angle_th : float
+        S2: share of mesh samples with a scene point within this distance (canonical) and angle.
+    retrieval_inlier_th : float
+        Distance (canonical) under which a point counts as matched when choosing the best codebook
+        candidate.
+    retrieval_k : (k_inv, k_so3, k_joint)
+        Codebook candidates taken by each of the three descriptors.
+    n_store : int
+        Points sampled on each reconstructed mesh for pose and coverage.
+    icp_iterations : int
+        Rotation-only ICP refinements of each candidate.
+    scale_radial, scale_height : (low, high)
+        Accepted radius about the up axis and half height along it of the posed mesh samples (m).
+    orientation_range : (low, high)
+        Accepted angle (deg) between the prior's up axis, posed, and the scene's up.
+    confidence_coverage_th : float
+        δ_C of the confidence C = S1 · min(S2, δ_C) / δ_C.
+    mesh_resolution, mesh_coarse : int
+        Final and first grid of the coarse-to-fine marching cubes (the authors: 128 from 32).
+    description : str
+    """
+
+    phase1_steps: int = 15
+    phase2_steps: int = 5
+    episodes: int = 1
+    init_count: tuple = (400,)
+    init_radius: float = 0.07
+    init_crop: str = "sphere"
+    error_radius: float = 0.11
+    background_omega: float = 1e-4
+    joint_omega: float = 1e-4
+    schedule_end_step: int = 10
+    sdf_k: tuple = (3.0, 30.0)
+    sdf_th: tuple = (0.1, 0.07)
+    normal_k: tuple = (0.003, 0.006)
+    normal_th: tuple = (90.0, 60.0)
+    min_proposal_size: int = 300
+    dedup_iou: float = 0.7
+    dedup_sdf_th: float = 0.04
+    joint_dedup_iou: float = 0.7
+    joint_dedup_sdf_th: float = 0.04
+    inclusion_th: float = 0.8
+    output_sdf_th: float = 0.04
+    output_normal_th: float = 180.0
+    stationary_sdf_th: float = 0.03
+    stationary_angle_th: float = 30.0
+    coverage_sdf_th: float = 0.03
+    coverage_angle_th: float = 30.0
+    retrieval_inlier_th: float = 0.04
+    retrieval_k: tuple = (10, 3, 3)
+    n_store: int = 5000
+    icp_iterations: int = 3
+    scale_radial: tuple = (0.03, 0.08)
+    scale_height: tuple = (0.015, 0.1)
+    orientation_range: tuple = (0.0, 180.0)
+    confidence_coverage_th: float = 0.4
+    mesh_resolution: int = 128
+    mesh_coarse: int = 32
+    description: str = field(default="", compare=False)
+
+    def __post_init__(self):
+        fix = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        for name in _PAIRS + ("init_count", "retrieval_k"):
+            value = getattr(self, name)
+            if isinstance(value, (int, float)) and name == "init_count":
+                value = (value,)
+            if not isinstance(value, (list, tuple)):
+                raise ValueError(f"invalid solver setting `{name}`: expected a list, got {value!r}")
+            fix(name, tuple(value))
+        self.validate()
+
+    def validate(self) -> None:
+        def bad(key, msg):
+            raise ValueError(f"invalid solver setting `{key}`: {msg}")
+
+        for key in ("phase1_steps", "phase2_steps", "schedule_end_step", "icp_iterations"):
+            if not isinstance(getattr(self, key), int) or getattr(self, key) < 0:
+                bad(key, f"expected an int >= 0, got {getattr(self, key)!r}")
+        for key in ("episodes", "min_proposal_size", "n_store", "mesh_resolution", "mesh_coarse"):
+            if not isinstance(getattr(self, key), int) or getattr(self, key) < 1:
+                bad(key, f"expected an int >= 1, got {getattr(self, key)!r}")
+        if not self.init_count or any(not isinstance(c, int) or c < 0 for c in self.init_count):
+            bad("init_count", f"expected a list of ints >= 0, got {list(self.init_count)}")
+        if len(self.retrieval_k) != 3 or any(not isinstance(c, int) or c < 0 for c in self.retrieval_k) \
+                or sum(self.retrieval_k) < 1:
+            bad("retrieval_k", f"expected three ints >= 0, not all 0, got {list(self.retrieval_k)}")
+        if self.init_crop not in ("sphere", "cylinder"):
+            bad("init_crop", f"expected 'sphere' or 'cylinder', got {self.init_crop!r}")
+        for key in _PAIRS:
+            pair = getattr(self, key)
+            if len(pair) != 2 or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in pair):
+                bad(key, f"expected two numbers, got {list(pair)}")
+        for key in ("scale_radial", "scale_height", "orientation_range"):
+            if getattr(self, key)[0] > getattr(self, key)[1]:
+                bad(key, f"expected low <= high, got {list(getattr(self, key))}")
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.type == "float" and (isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0):
+                bad(f.name, f"expected a number >= 0, got {v!r}")
+        for key in ("init_radius", "error_radius"):
+            if not getattr(self, key) > 0:
+                bad(key, f"expected a length > 0 (m), got {getattr(self, key)!r}")
+        if not self.confidence_coverage_th > 0:
+            bad("confidence_coverage_th", f"expected > 0, got {self.confidence_coverage_th!r}")
+        levels = self.mesh_resolution // self.mesh_coarse
+        if self.mesh_resolution % self.mesh_coarse or levels & (levels - 1) or self.mesh_coarse < 2:
+            bad("mesh_resolution", f"must be mesh_coarse ({self.mesh_coarse}) times a power of two, "
+                                   f"got {self.mesh_resolution}")
+
+    # -- helpers ------------------------------------------------------------------------------------
+    def replace(self, **changes) -> "SolverConfig":
+        return dataclasses.replace(self, **_checked_overrides(changes))
+
+    def init_count_for(self, episode: int) -> int:
+        return self.init_count[min(episode, len(self.init_count) - 1)]
+
+    def scaled(self, factor: float) -> "SolverConfig":
+        """The same config for a scene scaled by `factor` (every metric length times it).
+
+        Canonical-unit thresholds and angles are scale-free and stay as they are.
+        """
+        f = float(factor)
+        if not f > 0:
+            raise ValueError(f"The parameter `factor` must be > 0; got {factor!r}")
+        return dataclasses.replace(self, init_radius=self.init_radius * f, error_radius=self.error_radius * f,
+                                   scale_radial=tuple(v * f for v in self.scale_radial),
+                                   scale_height=tuple(v * f for v in self.scale_height))
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+
+_FIELDS = {f.name for f in dataclasses.fields(SolverConfig)}
+
+
+def _checked_overrides(values: Mapping[str, Any]) -> dict:
+    unknown = sorted(set(values) - _FIELDS)
+    if unknown:
+        raise ValueError(f"unknown solver setting `{unknown[0]}`" + (f" (and {unknown[1:]})" if len(unknown) > 1 else "")
+                         + f"; valid settings are {', '.join(sorted(_FIELDS))}")
+    out = {}
+    for k, v in values.items():
+        # YAML and the CLI give 1e-4 as a float but 5 as an int: fields typed float accept either.
+        if isinstance(v, list):
+            v = tuple(v)
+        out[k] = v
+    return out
+
+
+def preset_names() -> list[str]:
+    """Names of the presets shipped with the package."""
+    return sorted(p.stem for p in PRESET_DIR.glob("*.yaml"))
+
+
+def _read_yaml(path: Path) -> dict:
+    import yaml
+
+    with open(path, encoding="utf-8") as f:
+        data = yaml.safe_load(f) or {}
+    if not isinstance(data, dict):
+        raise ValueError(f"preset file {path} must hold a mapping of settings; got {type(data).__name__}")
+    return data
+
+
+def load_preset(preset=None, overrides: Mapping[str, Any] | None = None, *, default: str = "mug") -> SolverConfig:
+    """A `SolverConfig` from a preset name, a YAML path, a mapping, or an existing config.
+
+    Parameters
+    ----------
+    preset : str, path, mapping, SolverConfig or None
+        A shipped preset name (see `preset_names`), a path to a YAML file of settings, a mapping
+        of settings applied on top of the `default` preset, or a config (returned as is). None
+        gives the `default` preset.
+    overrides : mapping, optional
+        Settings applied last.
+    default : str
+        The preset that mappings and None start from.
+
+    Raises
+    ------
+    ValueError
+        For an unknown preset name or an unknown setting (the message names it).
+    """
+    if isinstance(preset, SolverConfig):
+        cfg = preset
+    elif isinstance(preset, Mapping):
+        cfg = load_preset(default).replace(**dict(preset))
+    elif preset is None or isinstance(preset, (str, os.PathLike)):
+        name = default if preset is None else os.fspath(preset)
+        path = Path(name)
+        if path.suffix.lower() not in (".yaml", ".yml"):
+            path = PRESET_DIR / f"{name}.yaml"
+            if not path.is_file():
+                raise ValueError(f"The parameter `preset` must be one of {', '.join(preset_names())}, a .yaml "
+                                 f"file or a mapping of settings; got {name!r}")
+        elif not path.is_file():
+            raise FileNotFoundError(f"preset file {path} does not exist")
+        cfg = SolverConfig(**_checked_overrides(_read_yaml(path)))
+    else:
+        raise TypeError(f"The parameter `preset` must be a preset name, a path, a mapping or a SolverConfig; "
+                        f"got {type(preset).__name__}")
+    return cfg.replace(**dict(overrides)) if overrides else cfg
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``"key=value"`` (value in YAML syntax: ``init_count=[200]``, ``init_crop=cylinder``) → (key, value)."""
+    import yaml
+
+    key, sep, value = str(text).partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ValueError(f"a setting must read KEY=VALUE (e.g. init_count=[200]); got {text!r}")
+    try:
+        parsed = yaml.safe_load(value)
+    except yaml.YAMLError as e:
+        raise ValueError(f"the value of setting `{key}` is not valid YAML: {value!r} ({e})") from None
+    _checked_overrides({key: parsed})
+    return key, parsed

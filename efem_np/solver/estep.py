@@ -1,0 +1,98 @@
+"""E-step: network SDF and normal error on each proposal's neighbourhood, weights W, score S1.
+
+For proposal k with latent Θ_k (reference §3.7):
+
+- neighbourhood: the available scene points within ``error_radius`` of the centre t_k (a ball,
+  or a vertical cylinder for ``init_crop='cylinder'``), found by one batched Open3D radius search;
+- sdf = Ψ(p; Θ_k) (canonical units) and n_pred = ∇sdf/‖∇sdf‖, evaluated for all proposals in one
+  packed decoder call (queries of every proposal share the large matmuls);
+- deg = angle between the scene normal and n_pred, in degrees (opposite normals give 180°);
+- W = exp(−(e_sdf + e_nrm)) with e_sdf = k_sdf·|sdf| if |sdf| ≤ th_sdf else 100 and
+  e_nrm = k_nrm·deg if deg ≤ th_nrm else 100; W = 0 outside the neighbourhood and where the
+  network gives NaN. The k and th follow truncated-linear schedules over the global step index:
+  ``v(step) = v_start + clip(step / end_step, 0, 1)·(v_end − v_start)``;
+- inliers: neighbourhood points within both thresholds;
+- S1: the share of the M-step's N_O samples (duplicates counted) with |sdf| < stationary_sdf_th
+  and deg < stationary_angle_th; a sample outside the new neighbourhood counts as a failure.
+
+The paper writes W = e^{−E}/(e^{−E} + Ω); the authors' code uses e^{−E} here and applies Ω only in
+the M-step's Bernoulli. This follows the code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .config import SolverConfig
+from .proposals import Pool, Scene
+
+__all__ = ["schedule", "e_step", "stationary_score"]
+
+OUT_OF_THRESHOLD = 100.0
+
+
+def schedule(pair, step: int, end_step: int) -> float:
+    """Truncated-linear schedule: ``pair[0]`` at step 0, ``pair[1]`` from `end_step` on."""
+    c = 1.0 if end_step <= 0 else min(max(step, 0), end_step) / end_step
+    return float(pair[0] + c * (pair[1] - pair[0]))
+
+
+def normal_angle(obs: np.ndarray, grad: np.ndarray) -> np.ndarray:
+    """Angle in degrees between unit scene normals and SDF gradients (NaN where ‖grad‖ = 0)."""
+    grad = np.asarray(grad, dtype=np.float64)
+    norm = np.sqrt(np.einsum("ij,ij->i", grad, grad))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inner = np.einsum("ij,ij->i", obs, grad) / norm
+    return np.degrees(np.arccos(np.clip(inner, -1.0, 1.0)))
+
+
+def weights_from_errors(sdf, deg, cfg: SolverConfig, step: int):
+    """(W, inlier) from the network SDF and normal angle at global `step`."""
+    end = cfg.schedule_end_step
+    k_sdf, th_sdf = schedule(cfg.sdf_k, step, end), schedule(cfg.sdf_th, step, end)
+    k_nrm, th_nrm = schedule(cfg.normal_k, step, end), schedule(cfg.normal_th, step, end)
+    a = np.abs(np.asarray(sdf, dtype=np.float64))
+    deg = np.asarray(deg, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        sdf_ok = a <= th_sdf
+        nrm_ok = deg <= th_nrm
+    exponent = np.where(sdf_ok, k_sdf * a, OUT_OF_THRESHOLD) + np.where(nrm_ok, k_nrm * deg, OUT_OF_THRESHOLD)
+    w = np.exp(-exponent)
+    w[~np.isfinite(w)] = 0.0
+    return w, sdf_ok & nrm_ok
+
+
+def stationary_score(pool: Pool, samples: np.ndarray, cfg: SolverConfig) -> np.ndarray:
+    """S1 of every proposal: share of its M-step samples that the new latent explains."""
+    k, n = samples.shape
+    pos = pool.support.lookup(np.repeat(np.arange(k), n), samples.ravel())
+    found = pos >= 0
+    ok = np.zeros(k * n, dtype=bool)
+    p = pos[found]
+    with np.errstate(invalid="ignore"):
+        ok[found] = (np.abs(pool.sdf[p]) < cfg.stationary_sdf_th) & (pool.deg[p] < cfg.stationary_angle_th)
+    return ok.reshape(k, n).mean(axis=1)
+
+
+def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: SolverConfig, step: int,
+           unavailable: np.ndarray | None = None) -> Pool:
+    """The pool after the E-step of global `step`, for the new `latent` and M-step `samples`.
+
+    The returned pool's support is the new neighbourhood, with W, sdf, deg, inlier counts and S1.
+    """
+    nbr = scene.radius_search(np.asarray(latent.center), cfg.error_radius,
+                              cylinder=cfg.init_crop == "cylinder", exclude=unavailable)
+    x = scene.points[nbr.index]
+    if len(x):
+        sdf, grad = prior.decoder.sdf_and_grad(latent, x, nbr.offsets)
+    else:
+        sdf, grad = np.zeros(0, np.float32), np.zeros((0, 3), np.float32)
+    deg = normal_angle(scene.normals[nbr.index], grad).astype(np.float32)
+    w, inlier = weights_from_errors(sdf, deg, cfg, step)
+    out = dataclasses.replace(pool, support=nbr, weight=w, latent=latent, samples=samples,
+                              sdf=np.asarray(sdf, np.float32), deg=deg,
+                              inliers=np.bincount(nbr.owner(), inlier, minlength=len(pool)).astype(np.int64))
+    out.s1 = stationary_score(out, samples, cfg)
+    return out

@@ -1,0 +1,248 @@
+"""The proposal pool: packed per-proposal point sets, the scene's KD-trees, and initialisation.
+
+Every per-proposal set of scene points (an initial crop, an E-step neighbourhood) is *packed*:
+one array of scene indices with CSR offsets (`Ragged`), indices sorted within each row. Values
+that live on those points (weights W, network SDF, normal angle) are flat arrays aligned with
+``Ragged.index``. A scene of 60k points with 400 proposals of ~5k points each is then ~2M
+entries instead of a dense 400 × 60k matrix.
+
+Initialisation (reference §3.4): anchors are scene points drawn uniformly **with replacement**
+from the available points; W0 is 1 inside a ball (``sphere``) or an infinite vertical cylinder
+(``cylinder``, distance measured perpendicular to the scene's up axis) of radius
+``init_radius`` around the anchor, 0 elsewhere.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Ragged", "Scene", "Pool", "init_pool"]
+
+
+@dataclass(frozen=True)
+class Ragged:
+    """Rows of scene indices in CSR layout.
+
+    Attributes
+    ----------
+    offsets : (K + 1,) int64
+        Row k is ``index[offsets[k]:offsets[k + 1]]``.
+    index : (T,) int64
+        Scene point indices, increasing within each row.
+    """
+
+    offsets: np.ndarray
+    index: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.offsets) - 1
+
+    @property
+    def counts(self) -> np.ndarray:
+        return np.diff(self.offsets)
+
+    def owner(self) -> np.ndarray:
+        """(T,) the row of every entry."""
+        return np.repeat(np.arange(len(self), dtype=np.int64), self.counts)
+
+    def row(self, k: int) -> np.ndarray:
+        return self.index[self.offsets[k]:self.offsets[k + 1]]
+
+    @staticmethod
+    def from_rows(owner: np.ndarray, index: np.ndarray, n_rows: int) -> tuple["Ragged", np.ndarray]:
+        """Pack (owner, index) pairs in any order; returns the Ragged and the permutation applied."""
+        owner = np.asarray(owner, dtype=np.int64)
+        index = np.asarray(index, dtype=np.int64)
+        order = np.lexsort((index, owner))
+        counts = np.bincount(owner, minlength=n_rows)
+        offsets = np.zeros(n_rows + 1, dtype=np.int64)
+        np.cumsum(counts, out=offsets[1:])
+        return Ragged(offsets, index[order]), order
+
+    def take(self, rows) -> tuple["Ragged", np.ndarray]:
+        """The sub-pool of `rows` (indices or a boolean mask) and the entries it keeps."""
+        rows = np.asarray(rows)
+        if rows.dtype == bool:
+            rows = np.flatnonzero(rows)
+        counts = self.counts[rows]
+        offsets = np.zeros(len(rows) + 1, dtype=np.int64)
+        np.cumsum(counts, out=offsets[1:])
+        starts = self.offsets[rows]
+        entries = np.repeat(starts - offsets[:-1], counts) + np.arange(offsets[-1], dtype=np.int64)
+        return Ragged(offsets, self.index[entries]), entries
+
+    def lookup(self, rows: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """Entry position of scene point ``points[i]`` in row ``rows[i]``, or −1 where absent."""
+        rows = np.asarray(rows, dtype=np.int64)
+        points = np.asarray(points, dtype=np.int64)
+        n = int(max(self.index.max(initial=0), points.max(initial=0))) + 1
+        keys = self.owner() * n + self.index                        # increasing: rows in order, sorted inside
+        want = rows * n + points
+        if len(keys) == 0:
+            return np.full(want.shape, -1, dtype=np.int64)
+        pos = np.minimum(np.searchsorted(keys, want), len(keys) - 1)
+        return np.where(keys[pos] == want, pos, -1)
+
+    def to_sparse(self, values=None, n_points: int | None = None):
+        """A ``scipy.sparse.csr_matrix`` (K, n_points) of `values` (default 1) on the entries."""
+        from scipy.sparse import csr_matrix
+
+        data = np.ones(len(self.index), dtype=np.float64) if values is None else np.asarray(values)
+        n = int(self.index.max(initial=-1)) + 1 if n_points is None else int(n_points)
+        return csr_matrix((data, self.index, self.offsets), shape=(len(self), n))
+
+
+class Scene:
+    """The scene points with their normals, up direction, and cached Open3D radius searches.
+
+    Parameters
+    ----------
+    points : (N, 3) float32
+    normals : (N, 3) float32, unit length
+    up : (3,) the scene's up direction (unit)
+    """
+
+    def __init__(self, points: np.ndarray, normals: np.ndarray, up=(0.0, 0.0, 1.0)):
+        self.points = np.ascontiguousarray(points, dtype=np.float32)
+        self.normals = np.ascontiguousarray(normals, dtype=np.float32)
+        up = np.asarray(up, dtype=np.float64).reshape(3)
+        self.up = up / np.linalg.norm(up)
+        self._indices = {}
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def flat(self, x: np.ndarray) -> np.ndarray:
+        """Points projected on the plane through the origin perpendicular to `up` (cylinder crops)."""
+        x = np.asarray(x, dtype=np.float64)
+        return (x - np.outer(x @ self.up, self.up)).astype(np.float32)
+
+    def _index(self, radius: float, cylinder: bool):
+        import open3d as o3d
+
+        key = (float(radius), bool(cylinder))
+        if key not in self._indices:
+            data = self.flat(self.points) if cylinder else self.points
+            nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(data)))
+            if not nns.fixed_radius_index(float(radius)):
+                raise RuntimeError("Open3D could not build its fixed-radius index")
+            self._indices[key] = nns
+        return self._indices[key]
+
+    def radius_search(self, centers, radius: float, *, cylinder: bool = False, exclude=None) -> Ragged:
+        """Scene points within `radius` of each centre (strictly, as Open3D), as a `Ragged`.
+
+        Parameters
+        ----------
+        centers : (K, 3)
+        radius : float
+        cylinder : bool
+            Measure the distance perpendicular to `up` only.
+        exclude : (N,) bool, optional
+            Points never returned (the unavailable ones).
+        """
+        import open3d as o3d
+
+        centers = np.asarray(centers, dtype=np.float32).reshape(-1, 3)
+        k = len(centers)
+        if k == 0 or len(self) == 0:
+            return Ragged(np.zeros(k + 1, np.int64), np.zeros(0, np.int64))
+        query = self.flat(centers) if cylinder else np.ascontiguousarray(centers)
+        idx, _, splits = self._index(radius, cylinder).fixed_radius_search(o3d.core.Tensor(query), float(radius))
+        idx, splits = idx.numpy().astype(np.int64), splits.numpy().astype(np.int64)
+        owner = np.repeat(np.arange(k, dtype=np.int64), np.diff(splits))
+        if exclude is not None:
+            keep = ~exclude[idx]
+            idx, owner = idx[keep], owner[keep]
+        # Open3D orders a row by distance; sort by index so that every later reduction (sampling,
+        # IoU) runs in an order that depends on the point set alone.
+        ragged, _ = Ragged.from_rows(owner, idx, k)
+        return ragged
+
+
+@dataclass
+class Pool:
+    """The active proposals of one prior.
+
+    Per-proposal arrays have length K; entry arrays are aligned with ``support.index``.
+
+    Attributes
+    ----------
+    prior_index : int
+    ids : (K,) int64
+        Stable proposal ids (creation order), used to break ties.
+    support : Ragged
+        Points where W may be non-zero: the initial crop, then the E-step neighbourhood.
+    weight : (T,) float64
+        W on the support.
+    latent : Latent or None
+        Θ of the latest M-estimate.
+    samples : (K, N_O) int64 or None
+        Scene indices drawn by the latest M-step.
+    sdf, deg : (T,) float32 or None
+        The latest E-step's network SDF (canonical units) and normal angle (degrees) on the support.
+    s1 : (K,) float64
+        Stationarity score of the latest step.
+    inliers : (K,) int64
+        Inlier count of the latest step.
+    extra : dict of per-proposal arrays or lists
+        Results of the rejection stage (pose, coverage, meshes).
+    """
+
+    prior_index: int
+    ids: np.ndarray
+    support: Ragged
+    weight: np.ndarray
+    latent: object = None
+    samples: np.ndarray | None = None
+    sdf: np.ndarray | None = None
+    deg: np.ndarray | None = None
+    s1: np.ndarray | None = None
+    inliers: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def take(self, rows) -> "Pool":
+        """The proposals `rows` (indices or a boolean mask), in that order."""
+        rows = np.asarray(rows)
+        if rows.dtype == bool:
+            rows = np.flatnonzero(rows)
+        support, entries = self.support.take(rows)
+        per_entry = {k: (None if getattr(self, k) is None else getattr(self, k)[entries])
+                     for k in ("weight", "sdf", "deg")}
+        per_row = {k: (None if getattr(self, k) is None else getattr(self, k)[rows])
+                   for k in ("ids", "samples", "s1", "inliers")}
+        extra = {k: ([v[i] for i in rows] if isinstance(v, list) else v[rows]) for k, v in self.extra.items()}
+        return dataclasses.replace(self, support=support, latent=None if self.latent is None else self.latent[rows],
+                                   extra=extra, **per_entry, **per_row)
+
+
+def init_pool(scene: Scene, available: np.ndarray, count: int, radius: float, crop: str, rng,
+              prior_index: int, first_id: int) -> Pool:
+    """`count` initial proposals (reference §3.4).
+
+    Parameters
+    ----------
+    scene : Scene
+    available : (N,) bool
+        Points not yet owned by an accepted instance; anchors and crops use only these.
+    count : int
+    radius : float
+        Crop radius (m).
+    crop : {'sphere', 'cylinder'}
+    rng : np.random.Generator
+    prior_index, first_id : int
+        The pool's prior and the id of its first proposal.
+    """
+    candidates = np.flatnonzero(available)
+    if count < 1 or len(candidates) == 0:
+        count = 0
+    anchors = candidates[rng.integers(0, len(candidates), count)] if count else np.zeros(0, np.int64)
+    support = scene.radius_search(scene.points[anchors], radius, cylinder=crop == "cylinder", exclude=~available)
+    return Pool(prior_index=prior_index, ids=np.arange(first_id, first_id + count, dtype=np.int64),
+                support=support, weight=np.ones(len(support.index), dtype=np.float64))

@@ -1,0 +1,205 @@
+"""Rejection stage: mesh, pose, coverage S2, scale and orientation checks (reference §3.9).
+
+For each active proposal, on its latest latent:
+
+1. **Mesh**: the zero level set of the prior's SDF, coarse-to-fine marching cubes
+   (`ShapePrior.mesh`, 32³ then refined to ``mesh_resolution``), in world coordinates with outward
+   faces. The authors also simplify it to 5000 faces; that changes neither the surface samples'
+   distribution nor the checks, so it is skipped. A proposal without a surface is rejected.
+2. **Samples**: ``n_store`` area-weighted surface samples with their face normals.
+3. **Pose** by codebook retrieval: candidates are the nearest codebook shapes by z_inv, by the
+   rotation-invariant PCA projection of z_so3 and by both (``retrieval_k``, duplicates kept). Each
+   candidate's rotation comes from the latent Procrustes problem
+   ``max_R Σ_c ⟨z_obs,c, R z_db,c⟩`` solved by SVD, **with the determinant fixed to +1** (the
+   authors' ``U Vᵀ`` may be a reflection, which is not a pose), then ``icp_iterations`` of
+   rotation-only ICP (centroids matched, nearest neighbours by Open3D KD-trees, each update again
+   reflection-safe). The candidate whose cloud, in canonical units, has the largest share of
+   points matched within ``retrieval_inlier_th`` in both directions wins.
+4. **Coverage S2**: the share of mesh samples with a neighbourhood scene point within
+   ``coverage_sdf_th`` (canonical units: world distance × s_db / s_obs) whose normal is within
+   ``coverage_angle_th`` of the face normal. (The authors' ``acos`` is unclamped and may give NaN;
+   here the cosine is clamped.)
+5. **Checks**: in the posed canonical frame (prior axes, metres, origin at the latent centre),
+   the largest radius about the up axis and the largest |height| must lie in ``scale_radial`` and
+   ``scale_height``; the prior's up axis, posed, must make an angle within ``orientation_range``
+   with the scene's up.
+
+The pose maps canonical (codebook) coordinates to the world: ``x_world = scale · R · x_can + t``
+with ``scale = s_obs / s_db``. ``bbox_extents`` are the full side lengths (m) of the mesh samples
+along the posed canonical axes (the authors store half extents).
+
+The codebook's ``center`` used here is the encoder's predicted centre; the authors store only the
+encoder offset there (a quirk that ICP's re-centring hides).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..codebook import pca_basis
+from .config import SolverConfig
+from .proposals import Pool, Scene
+
+__all__ = ["sample_surface", "proper_procrustes", "retrieve", "reject_pool"]
+
+_AXES = {"x": 0, "y": 1, "z": 2}
+
+
+def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator):
+    """`n` area-weighted samples on a triangle mesh, with their unit face normals.
+
+    Returns
+    -------
+    points : (n, 3) float64, normals : (n, 3) float64
+    """
+    tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = np.linalg.norm(cross, axis=1)
+    cum = np.cumsum(area)
+    face = np.minimum(np.searchsorted(cum, rng.random(n) * cum[-1], side="right"), len(faces) - 1)
+    u, v = rng.random(n), rng.random(n)
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    t = tri[face]
+    points = t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
+    normals = cross[face] / np.maximum(area[face], 1e-300)[:, None]
+    return points, normals
+
+
+def proper_procrustes(w: np.ndarray) -> np.ndarray:
+    """The rotation R (det +1) maximising trace(Rᵀ w) for a 3×3 correlation ``w = Σ a_i b_iᵀ``.
+
+    R maps the b's onto the a's. Without the determinant fix this is the authors' ``U Vᵀ``.
+    """
+    u, _, vt = np.linalg.svd(np.asarray(w, dtype=np.float64))
+    d = np.sign(np.linalg.det(u @ vt)) or 1.0
+    return u @ np.diag([1.0, 1.0, d]) @ vt
+
+
+def _nearest(data: np.ndarray, queries: np.ndarray):
+    """(index, distance) of each query's nearest data point (Open3D KD-tree; distances not squared)."""
+    import open3d as o3d
+
+    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(data, dtype=np.float32)))
+    nns.knn_index()
+    idx, d2 = nns.knn_search(o3d.core.Tensor(np.ascontiguousarray(queries, dtype=np.float32)), 1)
+    return idx.numpy()[:, 0].astype(np.int64), np.sqrt(d2.numpy()[:, 0].astype(np.float64))
+
+
+def _knn(table: np.ndarray, query: np.ndarray, k: int) -> np.ndarray:
+    """The k nearest rows of `table` to `query` (Euclidean, exact; ties by row order)."""
+    if k <= 0:
+        return np.zeros(0, np.int64)
+    d = np.einsum("ij,ij->i", table - query, table - query)
+    return np.argsort(d, kind="stable")[:k]
+
+
+def retrieve(z_so3: np.ndarray, z_inv: np.ndarray, codebook: dict, k=(10, 3, 3)) -> np.ndarray:
+    """Codebook candidates of one latent: k_inv by z_inv, k_so3 by PCA projection, k_joint by both."""
+    _, proj, _ = pca_basis(np.asarray(z_so3, dtype=np.float64))
+    db_proj = codebook["_proj_flat"]
+    db_inv = codebook["_inv"]
+    q_proj, q_inv = proj.reshape(-1), np.asarray(z_inv, dtype=np.float64)
+    n = len(db_inv)
+    return np.concatenate([_knn(db_inv, q_inv, min(k[0], n)), _knn(db_proj, q_proj, min(k[1], n)),
+                           _knn(np.concatenate([db_proj, db_inv], axis=1), np.concatenate([q_proj, q_inv]),
+                                min(k[2], n))])
+
+
+def prepare_codebook(codebook: dict) -> dict:
+    """The codebook with the float64 arrays retrieval needs, computed once."""
+    cb = dict(codebook)
+    cb["_inv"] = np.asarray(cb["z_inv"], dtype=np.float64)
+    cb["_proj_flat"] = np.asarray(cb["z_so3_proj"], dtype=np.float64).reshape(len(cb["_inv"]), -1)
+    cb["_z"] = np.asarray(cb["z_so3"], dtype=np.float64)
+    cb["_pcl"] = np.asarray(cb["pcl"], dtype=np.float64)
+    cb["_scale"] = np.asarray(cb["scale"], dtype=np.float64)
+    cb["_center"] = np.asarray(cb["center"], dtype=np.float64).reshape(-1, 3)
+    return cb
+
+
+def pose_one(samples: np.ndarray, center: np.ndarray, z_so3, z_inv, s_obs: float, codebook: dict,
+             cfg: SolverConfig):
+    """Pose of one proposal from its mesh samples (world): (R, t, scale, s_db, db_score)."""
+    pred = samples - center
+    pred_centroid = pred.mean(axis=0)
+    pred_c = pred - pred_centroid
+    import open3d as o3d
+
+    pred_nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(pred_c.astype(np.float32)))
+    pred_nns.knn_index()
+
+    def nearest_pred(q):
+        idx, d2 = pred_nns.knn_search(o3d.core.Tensor(np.ascontiguousarray(q, dtype=np.float32)), 1)
+        return idx.numpy()[:, 0], np.sqrt(d2.numpy()[:, 0].astype(np.float64))
+
+    best = None
+    z = np.asarray(z_so3, dtype=np.float64)
+    for j in retrieve(z, z_inv, codebook, cfg.retrieval_k):
+        rot = proper_procrustes(z.T @ codebook["_z"][j])
+        s_db = float(codebook["_scale"][j])
+        factor = s_obs / s_db
+        db = codebook["_pcl"][j]
+        db_centroid = db.mean(axis=0)
+        src = (db - db_centroid) @ rot.T * factor
+        for _ in range(cfg.icp_iterations):
+            idx, _ = nearest_pred(src)
+            step = proper_procrustes(pred_c[idx].T @ src)
+            src = src @ step.T
+            rot = step @ rot
+        _, d_src = nearest_pred(src)
+        _, d_pred = _nearest(src, pred_c)
+        th = cfg.retrieval_inlier_th * s_obs / s_db                     # canonical → world
+        score = (np.count_nonzero(d_src < th) + np.count_nonzero(d_pred < th)) / (len(src) + len(pred_c))
+        if best is None or score > best[4]:
+            translation = center + pred_centroid - factor * rot @ db_centroid
+            best = (rot, translation, factor, s_db, score)
+    return best
+
+
+def reject_pool(scene: Scene, prior, codebook: dict, pool: Pool, cfg: SolverConfig,
+                rng: np.random.Generator) -> tuple[Pool, np.ndarray]:
+    """Meshes, poses and coverage of every proposal; returns (pool with ``extra``, keep mask).
+
+    ``extra`` gains ``mesh`` (list of trimesh), ``rotation`` (K, 3, 3), ``translation`` (K, 3),
+    ``scale`` (K,), ``bbox_extents`` (K, 3), ``coverage`` (K,), ``db_score`` (K,).
+    """
+    k = len(pool)
+    up_index = _AXES.get(str(prior.up_axis).lower().lstrip("+"), 2)
+    extra = {"mesh": [], "rotation": np.tile(np.eye(3), (k, 1, 1)), "translation": np.zeros((k, 3)),
+             "scale": np.zeros(k), "bbox_extents": np.zeros((k, 3)), "coverage": np.zeros(k),
+             "db_score": np.zeros(k)}
+    keep = np.zeros(k, dtype=bool)
+    latent = pool.latent
+    for i in range(k):
+        one = latent[i]
+        mesh = prior.mesh(one, resolution=cfg.mesh_resolution, coarse=cfg.mesh_coarse)
+        extra["mesh"].append(mesh)
+        if len(mesh.faces) == 0 or not np.isfinite(mesh.vertices).all():
+            continue
+        samples, face_normals = sample_surface(mesh.vertices, mesh.faces, cfg.n_store, rng)
+        center = np.asarray(one.center[0], dtype=np.float64)
+        s_obs = float(one.scale[0])
+        rot, translation, factor, s_db, db_score = pose_one(samples, center, one.z_so3[0], one.z_inv[0], s_obs,
+                                                            codebook, cfg)
+        canon = (samples - center) @ rot                                 # canonical axes, metres
+        extra["rotation"][i], extra["translation"][i], extra["scale"][i] = rot, translation, factor
+        extra["db_score"][i] = db_score
+        extra["bbox_extents"][i] = canon.max(axis=0) - canon.min(axis=0)
+        nbr = pool.support.row(i)
+        if len(nbr):
+            idx, dist = _nearest(scene.points[nbr], samples)
+            cos = np.einsum("ij,ij->i", face_normals, scene.normals[nbr][idx])
+            angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+            dist_can = dist * s_db / s_obs
+            extra["coverage"][i] = np.mean((dist_can <= cfg.coverage_sdf_th) & (angle <= cfg.coverage_angle_th))
+        radial_axes = [a for a in range(3) if a != up_index]
+        radial = float(np.sqrt((canon[:, radial_axes] ** 2).sum(axis=1)).max())
+        height = float(np.abs(canon[:, up_index]).max())
+        up_world = rot[:, up_index]
+        tilt = float(np.degrees(np.arccos(np.clip(up_world @ scene.up, -1.0, 1.0))))
+        keep[i] = (cfg.scale_radial[0] <= radial <= cfg.scale_radial[1]
+                   and cfg.scale_height[0] <= height <= cfg.scale_height[1]
+                   and cfg.orientation_range[0] <= tilt <= cfg.orientation_range[1])
+    pool.extra = extra
+    return pool, keep

@@ -1,0 +1,84 @@
+"""Removal of small, duplicate and included proposals (reference §3.8).
+
+- **small** ("termination"): fewer than ``min_proposal_size`` inlier points.
+- **duplicates**: with B_k = {points of the neighbourhood with |sdf_k| < sdf_th}, proposals are
+  visited in pool order; for a still-active i, every active j with IoU(B_i, B_j) ≥ iou_th (i
+  itself included) forms its group, and only the group's member with the highest S1 stays active
+  (ties: the first in pool order). Phase 1 runs it per prior, phase 2 across all priors.
+- **inclusion** (phase 2): visited in pool order, an active i is removed when some other active j
+  holds more than ``inclusion_th`` of B_i.
+
+Differences from the authors' code, on purpose: when every member of a group has S1 = 0 the
+authors' ``argmax`` over all proposals re-activates proposal 0 even if it is not in the group;
+here the group's first member stays.
+
+The pairwise intersections come from one sparse product B·Bᵀ (scipy), so the cost is the number
+of overlapping point pairs, not K² × N.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .proposals import Pool
+
+__all__ = ["remove_small", "mask_matrix", "duplicate_keep", "inclusion_keep"]
+
+
+def remove_small(pool: Pool, min_size: int) -> np.ndarray:
+    """(K,) bool: proposals with at least `min_size` inliers."""
+    return np.asarray(pool.inliers) >= int(min_size)
+
+
+def mask_matrix(pools: list[Pool], sdf_th: float, n_points: int):
+    """Sparse (ΣK, N) 0/1 matrix of the masks |sdf| < sdf_th of all pools, stacked in order."""
+    from scipy.sparse import vstack
+
+    from scipy.sparse import csr_matrix
+
+    mats = [p.support.to_sparse((np.abs(p.sdf) < sdf_th).astype(np.float64), n_points) if len(p)
+            else csr_matrix((0, n_points)) for p in pools]
+    out = vstack(mats, format="csr")
+    out.eliminate_zeros()
+    return out
+
+
+def _intersections(masks):
+    inter = (masks @ masks.T).toarray()
+    return inter, np.diag(inter).copy()
+
+
+def duplicate_keep(masks, s1: np.ndarray, iou_th: float) -> np.ndarray:
+    """(K,) bool: the proposals that survive duplicate removal (see the module docstring)."""
+    k = masks.shape[0]
+    active = np.ones(k, dtype=bool)
+    if k < 2:
+        return active
+    inter, size = _intersections(masks)
+    s1 = np.asarray(s1, dtype=np.float64)
+    for i in range(k):
+        if not active[i]:
+            continue
+        iou = inter[i] / (size[i] + size - inter[i] + 1e-6)
+        group = np.flatnonzero(active & (iou >= iou_th))
+        if len(group) > 1:
+            active[group] = False
+            active[group[int(np.argmax(s1[group]))]] = True
+    return active
+
+
+def inclusion_keep(masks, active: np.ndarray, inclusion_th: float) -> np.ndarray:
+    """(K,) bool: `active` minus the proposals mostly contained in another active one."""
+    active = np.asarray(active, dtype=bool).copy()
+    k = masks.shape[0]
+    if k < 2:
+        return active
+    inter, size = _intersections(masks)
+    for i in range(k):
+        if not active[i]:
+            continue
+        ratio = inter[i] / (size[i] + 1e-6)
+        ratio[i] = 0.0
+        if np.any(ratio[active] > inclusion_th):
+            active[i] = False
+    return active

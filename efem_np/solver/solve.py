@@ -1,0 +1,268 @@
+"""The top-level EFEM loop (reference §3.3).
+
+For each episode:
+
+1. initialise proposals on the available points (per prior, when more than
+   ``min_proposal_size`` points are available);
+2. **phase 1**, ``phase1_steps`` steps per prior independently: M-step (Bernoulli + multinomial,
+   encoder), E-step (neighbourhood SDF and normals → W, S1), removal of small proposals and of
+   duplicates within the prior;
+3. rejection (mesh, pose, coverage, scale and orientation checks) if phase 1 ran;
+4. **phase 2**, ``phase2_steps`` joint steps: one categorical over all priors' proposals per point,
+   then per-proposal encoder and E-step, removal of small proposals, and duplicate + inclusion
+   removal across all priors;
+5. rejection again if phase 2 ran (it recomputes meshes, poses and coverage at the final state);
+6. every surviving proposal is accepted: output mask |sdf| < ``output_sdf_th`` (and normal angle
+   < ``output_normal_th``) on its neighbourhood, confidence C = S1 · min(S2, δ_C) / δ_C. Its
+   points become unavailable to later episodes.
+
+The step index used by the schedules is global (phase 2 continues the count of phase 1). Phase
+lengths, Ω_joint and the joint removal thresholds come from the first prior's config; everything
+else from each prior's own config. The whole solve is a pure function of its inputs and the
+generator's state: every random number is drawn in Python, in an order fixed by the data.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import SolverConfig
+from .estep import e_step
+from .joint import sample_joint
+from .mstep import encode_pool, sample_independent
+from .proposals import Pool, Ragged, Scene, init_pool
+from .reject import prepare_codebook, reject_pool
+from .removal import duplicate_keep, inclusion_keep, mask_matrix, remove_small
+
+__all__ = ["SolverResult", "solve"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class SolverResult:
+    """Accepted instances of one solve, in acceptance order (not sorted).
+
+    Attributes
+    ----------
+    masks : list of (M_k,) int64
+        Scene indices of each instance's output mask.
+    scores, s1, coverage : (K,) float64
+        Confidence C, stationarity S1 and coverage S2.
+    prior_index : (K,) int64
+    rotations : (K, 3, 3), translations : (K, 3), scales : (K,), bbox_extents : (K, 3)
+        Canonical → world similarity of each instance and its box (see `efem_np.solver.reject`).
+    meshes : list of trimesh.Trimesh
+        World-frame reconstructions.
+    latents : list of Latent
+    timings : dict of str → seconds
+        Time per stage.
+    active_counts : list of (global step, [active proposals per prior])
+    """
+
+    masks: list = field(default_factory=list)
+    scores: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    s1: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    coverage: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    prior_index: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    rotations: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
+    translations: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    scales: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    bbox_extents: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    meshes: list = field(default_factory=list)
+    latents: list = field(default_factory=list)
+    timings: dict = field(default_factory=dict)
+    active_counts: list = field(default_factory=list)
+
+
+class _Timer:
+    def __init__(self):
+        self.seconds = {}
+
+    @contextlib.contextmanager
+    def __call__(self, name):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
+
+
+def _empty_pool(prior_index: int) -> Pool:
+    return Pool(prior_index=prior_index, ids=np.zeros(0, np.int64),
+                support=Ragged(np.zeros(1, np.int64), np.zeros(0, np.int64)), weight=np.zeros(0))
+
+
+def _codebook(prior) -> dict:
+    from ..codebook import load_codebook
+
+    cb = load_codebook(prior.weights)
+    if cb is None or "z_so3_proj" not in cb or "pcl" not in cb:
+        raise ValueError(f"prior {prior.name!r} has no pose-retrieval codebook in its weight file "
+                         f"({prior.weights.path}); rebuild it with efem_np.codebook.build_codebook")
+    return prepare_codebook(cb)
+
+
+def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer) -> Pool:
+    with timer("encode"):
+        latent = encode_pool(prior, scene.points, samples)
+    with timer("estep"):
+        return e_step(scene, prior, pool, latent, samples, cfg, step, unavailable)
+
+
+def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, progress: bool = False) -> SolverResult:
+    """Run EFEM on one scene.
+
+    Parameters
+    ----------
+    points : (N, 3) float32
+    normals : (N, 3) float32, unit length, consistently oriented (outward)
+    priors : list of ShapePrior
+        Each with a codebook in its weight file.
+    configs : list of SolverConfig
+        One per prior.
+    up : (3,)
+        The scene's up direction (cylinder crops, orientation check).
+    rng : np.random.Generator
+    progress : bool
+        A tqdm bar on stderr over the EM steps.
+
+    Returns
+    -------
+    SolverResult
+    """
+    from tqdm import tqdm
+
+    if len(priors) != len(configs) or not priors:
+        raise ValueError("solve needs one SolverConfig per prior and at least one prior")
+    rng = np.random.default_rng(0) if rng is None else rng
+    timer = _Timer()
+    scene = Scene(points, normals, up)
+    n = len(scene)
+    codebooks = [_codebook(p) for p in priors]
+    joint: SolverConfig = configs[0]
+    p1, p2 = joint.phase1_steps, joint.phase2_steps
+    result = SolverResult()
+    accepted = []
+    assigned = np.zeros(n, dtype=bool)
+    next_id = 0
+    bar = tqdm(total=joint.episodes * (p1 + p2), desc="EFEM", unit="step", disable=not progress, leave=False)
+    try:
+        for episode in range(joint.episodes):
+            unavailable = assigned.copy()
+            available = ~unavailable
+            pools = []
+            with timer("init"):
+                for i, cfg in enumerate(configs):
+                    count = cfg.init_count_for(episode) if available.sum() > cfg.min_proposal_size else 0
+                    pools.append(init_pool(scene, available, count, cfg.init_radius, cfg.init_crop, rng, i, next_id))
+                    next_id += count
+            log.debug("episode %d: %s initial proposals", episode, [len(p) for p in pools])
+
+            ran1 = False
+            for step in range(p1):
+                if not any(len(p) for p in pools):
+                    break
+                ran1 = True
+                for i, (prior, cfg) in enumerate(zip(priors, configs)):
+                    if not len(pools[i]):
+                        continue
+                    with timer("mstep"):
+                        samples = sample_independent(pools[i], prior.n_points, cfg.background_omega, rng)
+                    pool = _estimate(scene, prior, pools[i], samples, cfg, step, unavailable, timer)
+                    with timer("removal"):
+                        pool = pool.take(remove_small(pool, cfg.min_proposal_size))
+                        if len(pool) > 1:
+                            masks = mask_matrix([pool], cfg.dedup_sdf_th, n)
+                            pool = pool.take(duplicate_keep(masks, pool.s1, cfg.dedup_iou))
+                    pools[i] = pool
+                result.active_counts.append((step, [len(p) for p in pools]))
+                bar.update(1)
+                bar.set_postfix(active=sum(len(p) for p in pools))
+            if ran1:
+                with timer("reject"):
+                    pools = _reject(scene, priors, codebooks, pools, configs, rng)
+
+            ran2 = False
+            for step in range(p1, p1 + p2):
+                if not any(len(p) for p in pools):
+                    break
+                ran2 = True
+                with timer("mstep"):
+                    samples = sample_joint(pools, n, [priors[p.prior_index].n_points for p in pools],
+                                           joint.joint_omega, rng)
+                for i, (prior, cfg) in enumerate(zip(priors, configs)):
+                    if len(pools[i]):
+                        pools[i] = _estimate(scene, prior, pools[i], samples[i], cfg, step, unavailable, timer)
+                with timer("removal"):
+                    pools = [p.take(remove_small(p, configs[i].min_proposal_size)) for i, p in enumerate(pools)]
+                    pools = _joint_removal(pools, joint, n)
+                result.active_counts.append((step, [len(p) for p in pools]))
+                bar.update(1)
+                bar.set_postfix(active=sum(len(p) for p in pools))
+            if ran2:
+                with timer("reject"):
+                    pools = _reject(scene, priors, codebooks, pools, configs, rng)
+
+            with timer("accept"):
+                for pool in pools:
+                    if not len(pool) or pool.latent is None or "coverage" not in pool.extra:
+                        continue
+                    cfg = configs[pool.prior_index]
+                    own = pool.support.owner()
+                    with np.errstate(invalid="ignore"):
+                        inside = (np.abs(pool.sdf) < cfg.output_sdf_th) & (pool.deg < cfg.output_normal_th)
+                    for k in range(len(pool)):
+                        mask = pool.support.index[inside & (own == k)]
+                        s1, s2 = float(pool.s1[k]), float(pool.extra["coverage"][k])
+                        d = cfg.confidence_coverage_th
+                        accepted.append(dict(mask=mask, score=s1 * min(s2, d) / d, s1=s1, coverage=s2,
+                                             prior_index=pool.prior_index,
+                                             rotation=pool.extra["rotation"][k],
+                                             translation=pool.extra["translation"][k],
+                                             scale=pool.extra["scale"][k],
+                                             bbox_extents=pool.extra["bbox_extents"][k],
+                                             mesh=pool.extra["mesh"][k], latent=pool.latent[k]))
+                        assigned[mask] = True
+    finally:
+        bar.close()
+
+    result.masks = [a["mask"] for a in accepted]
+    for name, key in (("scores", "score"), ("s1", "s1"), ("coverage", "coverage"), ("scales", "scale")):
+        setattr(result, name, np.array([a[key] for a in accepted], dtype=np.float64))
+    result.prior_index = np.array([a["prior_index"] for a in accepted], dtype=np.int64)
+    result.rotations = np.array([a["rotation"] for a in accepted], dtype=np.float64).reshape(-1, 3, 3)
+    result.translations = np.array([a["translation"] for a in accepted], dtype=np.float64).reshape(-1, 3)
+    result.bbox_extents = np.array([a["bbox_extents"] for a in accepted], dtype=np.float64).reshape(-1, 3)
+    result.meshes = [a["mesh"] for a in accepted]
+    result.latents = [a["latent"] for a in accepted]
+    result.timings = dict(timer.seconds)
+    return result
+
+
+def _reject(scene, priors, codebooks, pools, configs, rng):
+    out = []
+    for i, pool in enumerate(pools):
+        if not len(pool):
+            out.append(pool)
+            continue
+        pool, keep = reject_pool(scene, priors[i], codebooks[i], pool, configs[i], rng)
+        out.append(pool.take(keep))
+    return out
+
+
+def _joint_removal(pools, joint: SolverConfig, n_points: int):
+    sizes = [len(p) for p in pools]
+    if sum(sizes) < 2:
+        return pools
+    masks = mask_matrix(pools, joint.joint_dedup_sdf_th, n_points)
+    s1 = np.concatenate([p.s1 for p in pools])
+    keep = duplicate_keep(masks, s1, joint.joint_dedup_iou)
+    keep = inclusion_keep(masks, keep, joint.inclusion_th)
+    bounds = np.cumsum([0] + sizes)
+    return [p.take(keep[bounds[i]:bounds[i + 1]]) for i, p in enumerate(pools)]
