@@ -286,6 +286,176 @@ def _cmd_segment(args) -> int:
     return 0
 
 
+# -- make-scenes, eval, baseline (the benchmark's scenes, scoring and classical baseline) --------
+
+def _add_make_scenes(subparsers) -> None:
+    from .scenes._names import CATEGORIES, SETUPS  # names only: --help stays fast
+
+    p = subparsers.add_parser(
+        "make-scenes", help="generate synthetic table-top (or floor) scenes with ground truth",
+        description="Generate scenes for one category and setup: objects placed as the setup says, seen by "
+                    "four virtual depth cameras, fused, voxel-downsampled, with camera-facing normals and "
+                    "per-point instance / semantic ground truth. Writes DIR/scene_000.npz ... (the scene-file "
+                    "contract) and a preview PNG per scene.")
+    p.add_argument("--category", required=True, choices=CATEGORIES, help="object category (kitchen: bottles, "
+                                                                         "bowls, cans and mugs together)")
+    p.add_argument("--setup", required=True, type=str.lower, choices=SETUPS,
+                   help="z, so3, pile, tree (mugs), box or shelf; chairs z, so3, pile")
+    p.add_argument("--n", type=int, default=10, metavar="N", help="number of scenes (default: 10)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the first scene; scene i has "
+                                                                    "seed S + i (default: 0)")
+    p.add_argument("--meshes", metavar="DIR", help="take objects from this mesh folder (metres, Z up), e.g. "
+                                                   "../shared/data/meshes/mug (default: procedural shapes "
+                                                   "with held-out seeds)")
+    p.add_argument("--objects", type=int, metavar="K", help="objects per scene (default: random, 4-8)")
+    p.add_argument("--width", type=int, default=640, help="camera image width in pixels (default: 640)")
+    p.add_argument("--height", type=int, default=480, help="camera image height in pixels (default: 480)")
+    p.add_argument("--no-preview", action="store_true", help="do not write the preview PNGs")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_make_scenes)
+
+
+def _cmd_make_scenes(args) -> int:
+    import os
+
+    from .scenes.generate import make_scenes
+
+    if args.n < 1:
+        raise ValueError(f"--n must be >= 1; got {args.n}")
+    if args.seed < 0:
+        raise ValueError(f"--seed must be >= 0; got {args.seed}")
+    if args.meshes is not None and not os.path.isdir(args.meshes):
+        raise FileNotFoundError(f"--meshes folder {args.meshes} does not exist")
+    done = make_scenes(args.category, args.setup, args.n, args.out, seed=args.seed, meshes=args.meshes,
+                       preview=not args.no_preview, progress=not args.quiet, n_objects=args.objects,
+                       width=args.width, height=args.height)
+    seconds = sorted(d["seconds"] for d in done)
+    print(f"wrote {len(done)} {args.category}/{args.setup} scene{'s' if len(done) != 1 else ''} to {args.out}: "
+          f"{min(d['n_objects'] for d in done)}-{max(d['n_objects'] for d in done)} objects, "
+          f"{min(d['n_points'] for d in done)}-{max(d['n_points'] for d in done)} points, "
+          f"median {seconds[len(seconds) // 2]:.2f} s per scene")
+    return 0
+
+
+def _add_eval(subparsers) -> None:
+    p = subparsers.add_parser(
+        "eval", help="score result files against scene files (AP, AP50, AP25)",
+        description="ScanNet-style instance AP as the EFEM authors compute it: IoU thresholds 0.50:0.05:0.90 "
+                    "(AP), 0.5 (AP50) and 0.25 (AP25), masks under 100 points ignored, greedy matching by "
+                    "strict IoU > threshold. Prints a table per category and setup, then one JSON line.")
+    p.add_argument("--gt", required=True, nargs="+", metavar="DIR_OR_FILE", help="scene files or folders")
+    p.add_argument("--pred", required=True, nargs="+", metavar="DIR_OR_FILE",
+                   help="result files or folders; paired with the scenes by their path inside the folder, "
+                        "a .result ending ignored")
+    p.add_argument("--class-agnostic", action="store_true",
+                   help="ignore categories: every prediction may match every object")
+    p.add_argument("--min-region", type=int, default=100, metavar="N",
+                   help="masks and objects with fewer points are not counted (default: 100)")
+    p.set_defaults(func=_cmd_eval)
+
+
+def _json_safe(value):
+    """NaN becomes null, so the JSON line is strict JSON."""
+    import math
+
+    if isinstance(value, float):
+        return None if math.isnan(value) else value
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def _cmd_eval(args) -> int:
+    import json
+
+    from .evaluate import evaluate_files, format_table
+
+    if args.min_region < 0:
+        raise ValueError(f"--min-region must be >= 0; got {args.min_region}")
+    result = evaluate_files(args.gt, args.pred, class_agnostic=args.class_agnostic,
+                            min_region_size=args.min_region)
+    print(format_table(result))
+    summary = {"groups": [{k: g[k] for k in ("category", "setup", "scenes", "ap", "ap50", "ap25")}
+                          | {"classes": {n: {k: c[k] for k in ("ap", "ap50", "ap25", "n_gt", "n_pred")}
+                                         for n, c in g["classes"].items()}}
+                          for g in result["groups"]],
+               "mean": result["mean"]}
+    print(json.dumps(_json_safe(summary), sort_keys=True))
+    return 0
+
+
+def _add_baseline(subparsers) -> None:
+    p = subparsers.add_parser(
+        "baseline", help="segment scenes with plane removal + DBSCAN (the classical baseline)",
+        description="Remove the support plane (Open3D RANSAC), cluster the rest with DBSCAN, keep clusters of "
+                    "object size, and write one result file per scene (the same format as segment), "
+                    "OUT/<path inside the scene folder>.result.npz.")
+    p.add_argument("scenes", nargs="+", metavar="SCENE", help="scene files (.npz, .ply, .pcd, .xyz, .npy) or folders")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
+    p.add_argument("--category", help="category the clusters are labelled with (default: the scene file's; "
+                                      "'object' for other point clouds)")
+    p.add_argument("--eps", type=float, help="DBSCAN radius in metres (default: 0.005, chairs 0.025)")
+    p.add_argument("--min-points", type=int, help="DBSCAN core-point count (default: 5)")
+    p.add_argument("--plane-distance", type=float, help="plane inlier distance in metres (default: 0.006, "
+                                                        "chairs 0.02)")
+    p.add_argument("--max-planes", type=int, help="planes to remove at most (default: 1)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_baseline)
+
+
+def _cmd_baseline(args) -> int:
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from .baseline import DBSCANConfig, dbscan_segment, write_baseline_result
+    from .io import POINT_CLOUD_SUFFIXES, read_points, read_scene
+
+    jobs = []
+    for item in args.scenes:
+        p = Path(item)
+        if p.is_dir():
+            files = sorted(f for f in p.rglob("*") if f.suffix.lower() in POINT_CLOUD_SUFFIXES
+                           and not f.name.startswith(".") and ".result" not in f.name)
+            if not files:
+                raise FileNotFoundError(f"scene folder {item} holds no scene or point cloud files")
+            jobs += [(f, f.relative_to(p)) for f in files]
+        elif p.is_file():
+            jobs.append((p, Path(p.name)))
+        else:
+            raise FileNotFoundError(f"scene {item} does not exist")
+    overrides = {k: v for k, v in (("eps", args.eps), ("min_points", args.min_points),
+                                   ("plane_distance", args.plane_distance), ("max_planes", args.max_planes))
+                 if v is not None}
+    for key in ("eps", "plane_distance"):
+        if key in overrides and not overrides[key] > 0:
+            raise ValueError(f"--{key.replace('_', '-')} must be > 0; got {overrides[key]}")
+    for key in ("min_points", "max_planes"):
+        if key in overrides and overrides[key] < 1:
+            raise ValueError(f"--{key.replace('_', '-')} must be >= 1; got {overrides[key]}")
+    out_root = Path(args.out)
+    counts = []
+    for path, rel in tqdm(jobs, desc="baseline", disable=args.quiet):
+        if path.suffix.lower() == ".npz":
+            scene = read_scene(path)
+            points, category = scene["points"], args.category or scene["categories"][0]
+        else:
+            points, _ = read_points(path)
+            category = args.category or "object"
+        cfg = DBSCANConfig.for_category(category, **overrides)
+        result = dbscan_segment(points, category=category, config=cfg)
+        target = out_root / rel.with_name(rel.stem + ".result.npz")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        write_baseline_result(target, result, config=cfg)
+        counts.append(len(result["scores"]))
+    print(f"wrote {len(jobs)} result file{'s' if len(jobs) != 1 else ''} to {out_root}: "
+          f"{sum(counts)} instances ({min(counts)}-{max(counts)} per scene)")
+    return 0
+
+
 # -- entry point -----------------------------------------------------------------------------------
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -302,6 +472,9 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_info(subparsers)
     _add_train(subparsers)
     _add_segment(subparsers)
+    _add_make_scenes(subparsers)
+    _add_eval(subparsers)
+    _add_baseline(subparsers)
     return parser
 
 

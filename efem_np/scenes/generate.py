@@ -17,7 +17,8 @@ import numpy as np
 import trimesh
 
 from .._validate import check_scalar
-from .layout import CHAIR_SETUPS, SETUPS, layout_scene
+from ._names import CATEGORIES, CHAIR_SETUPS, KITCHEN, SETUPS
+from .layout import layout_scene
 from .render import camera_rig, render_scene
 
 __all__ = ["CATEGORIES", "HELD_OUT_SEED", "make_scene", "make_scenes", "load_objects", "scene_defaults"]
@@ -25,9 +26,6 @@ __all__ = ["CATEGORIES", "HELD_OUT_SEED", "make_scene", "make_scenes", "load_obj
 HELD_OUT_SEED = 3_000_000
 """First shape seed used for benchmark objects."""
 
-KITCHEN = ("bottle", "bowl", "can", "mug")
-CATEGORIES = ("mug", "bowl", "bottle", "can", "jar", "chair", "kitchen")
-"""Scene categories: one object category each, or ``kitchen`` (bottles, bowls, cans and mugs)."""
 
 # Longest side (m) that a procedural shape is brought into after its random scale: household sizes.
 # Real meshes are metric already and only get the random scale.
@@ -238,7 +236,7 @@ def make_scene(category: str, setup: str, seed: int, meshes=None, *, n_objects=N
     remap = np.full(len(world) + 1, -1, np.int64)
     remap[seen] = np.arange(len(seen))
     instance = np.where(out["label"] >= 0, remap[np.maximum(out["label"], 0)], -1).astype(np.int32)
-    cat_list = sorted(set(cats)) if category == "kitchen" else [category]
+    cat_list = list(KITCHEN) if category == "kitchen" else [category]  # same indices in every scene
     sem_of_obj = np.array([cat_list.index(c) + 1 for c in cats], np.int32)
     semantic = np.where(instance >= 0, sem_of_obj[np.maximum(out["label"], 0)], 0).astype(np.int32)
     scene = {

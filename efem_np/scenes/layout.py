@@ -25,13 +25,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
+from ._names import CHAIR_SETUPS, SETUPS
+
 __all__ = ["SETUPS", "CHAIR_SETUPS", "Layout", "Placement", "layout_scene", "handle_hook"]
 
-SETUPS = ("z", "so3", "pile", "tree", "box", "shelf")
-"""Table-top setups (the paper's mug setups; ``tree`` needs objects with a handle)."""
-
-CHAIR_SETUPS = ("z", "so3", "pile")
-"""Setups for chairs, which stand on a floor."""
 
 _GAP = 0.01          # free space kept between objects that must not touch (m, at table scale)
 _DROP_GAP = 0.0005   # left between a dropped object and what it lands on, so the surfaces stay apart

@@ -1,0 +1,159 @@
+"""The classical pipeline a user tries first: remove the support plane, cluster the rest (DBSCAN).
+
+Open3D's RANSAC `segment_plane` removes the table (or floor), then `cluster_dbscan` splits what is
+left into connected blobs, and a size filter drops blobs too small or too large to be an object.
+Objects that do not touch come out whole; piles merge, and distractors become false positives,
+which is what a shape prior has to fix. It writes the same result files as EFEM.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+
+from ._validate import as_points, check_scalar
+
+__all__ = ["DBSCANConfig", "dbscan_segment", "write_baseline_result"]
+
+
+@dataclass(frozen=True)
+class DBSCANConfig:
+    """Settings of the plane + DBSCAN baseline (metres).
+
+    Attributes
+    ----------
+    plane_distance : float
+        RANSAC inlier distance of the support plane.
+    max_planes : int
+        Planes removed at most: the first always, each further one only if it holds at least
+        `min_plane_fraction` of the scene (shelf boards, walls), never an object's flat side.
+    min_plane_fraction : float
+    eps : float
+        DBSCAN neighbourhood radius.
+    min_points : int
+        DBSCAN core-point count.
+    min_size, max_size : float
+        Bounding-box diagonal range of a kept cluster.
+    min_cluster_points : int
+    ransac_n, iterations : int
+        RANSAC settings.
+    seed : int
+        Seeds Open3D's RANSAC, so the baseline is deterministic.
+    """
+
+    plane_distance: float = 0.006
+    max_planes: int = 1
+    min_plane_fraction: float = 0.15
+    eps: float = 0.005
+    min_points: int = 5
+    min_size: float = 0.03
+    max_size: float = 0.5
+    min_cluster_points: int = 100
+    ransac_n: int = 3
+    iterations: int = 1000
+    seed: int = 0
+
+    @classmethod
+    def for_category(cls, category: str, **overrides) -> "DBSCANConfig":
+        """Defaults for table-top objects (3 mm voxels), or for chairs (1.5 cm voxels, metre-sized objects).
+
+        `eps` is 5/3 of the scenes' voxel size in both: just over the spacing of neighbouring
+        surface points, so that blobs touching by a few points still split.
+        """
+        base = cls()
+        if category == "chair":
+            base = replace(base, plane_distance=0.02, eps=0.025, min_size=0.3, max_size=2.0)
+        return replace(base, **overrides)
+
+
+def dbscan_segment(points, *, category: str = "object", config: DBSCANConfig | None = None) -> dict:
+    """Segment a scene with plane removal + DBSCAN + a size filter.
+
+    Parameters
+    ----------
+    points : (N, 3) array_like or point cloud
+    category : str
+        The category every cluster is labelled with (the baseline does not classify).
+    config : DBSCANConfig, optional
+        Default: ``DBSCANConfig.for_category(category)``.
+
+    Returns
+    -------
+    dict
+        The result-file fields: ``labels`` (N,) int32, ``masks`` (K, N) bool, ``scores`` (K,) float32,
+        ``categories`` (K,) str, ``rotations`` (K, 3, 3) (identity), ``translations`` (K, 3) (the
+        bounding-box centres), ``scales`` (K,) (bounding-box diagonals), ``bbox_extents`` (K, 3).
+        The score is a cluster's share of the largest cluster's points: the baseline has no
+        confidence of its own, and bigger blobs are likelier to be whole objects.
+    """
+    import open3d as o3d
+
+    cfg = config or DBSCANConfig.for_category(category)
+    if not isinstance(cfg, DBSCANConfig):
+        raise TypeError(f"The parameter `config` must be a DBSCANConfig; got {type(cfg).__name__}")
+    for name in ("plane_distance", "eps", "min_size", "max_size"):
+        check_scalar(getattr(cfg, name), f"config.{name}", low=0, low_inclusive=False)
+    pts = as_points(points, "points", dtype=np.float64)
+    n = len(pts)
+    o3d.utility.random.seed(int(cfg.seed))
+    keep = np.ones(n, bool)
+    for p in range(int(cfg.max_planes)):
+        idx = np.flatnonzero(keep)
+        if len(idx) < max(cfg.ransac_n, 3):
+            break
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[idx]))
+        _, inliers = pcd.segment_plane(distance_threshold=float(cfg.plane_distance), ransac_n=int(cfg.ransac_n),
+                                       num_iterations=int(cfg.iterations))
+        if p > 0 and len(inliers) < cfg.min_plane_fraction * n:
+            break
+        keep[idx[np.asarray(inliers, np.int64)]] = False
+    idx = np.flatnonzero(keep)
+    labels = np.full(n, -1, np.int32)
+    masks, sizes, boxes = [], [], []
+    if len(idx):
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[idx]))
+        cl = np.asarray(pcd.cluster_dbscan(eps=float(cfg.eps), min_points=int(cfg.min_points)), np.int64)
+        for c in range(int(cl.max()) + 1 if len(cl) else 0):
+            members = idx[cl == c]
+            lo, hi = pts[members].min(axis=0), pts[members].max(axis=0)
+            diag = float(np.linalg.norm(hi - lo))
+            if len(members) < cfg.min_cluster_points or not cfg.min_size <= diag <= cfg.max_size:
+                continue
+            m = np.zeros(n, bool)
+            m[members] = True
+            masks.append(m)
+            sizes.append(len(members))
+            boxes.append((lo, hi))
+    k = len(masks)
+    order = np.argsort(-np.asarray(sizes), kind="stable")  # file order: most confident first
+    masks = [masks[i] for i in order]
+    boxes = [boxes[i] for i in order]
+    sizes = np.asarray(sizes, np.float64)[order]
+    for i, m in enumerate(masks):
+        labels[m] = i
+    lo = np.array([b[0] for b in boxes]).reshape(k, 3)
+    hi = np.array([b[1] for b in boxes]).reshape(k, 3)
+    return {
+        "labels": labels,
+        "masks": np.array(masks, bool).reshape(k, n),
+        "scores": (sizes / sizes.max() if k else sizes).astype(np.float32),
+        "categories": np.array([category] * k, dtype=str).reshape(k),
+        "rotations": np.tile(np.eye(3), (k, 1, 1)).astype(np.float32),
+        "translations": (0.5 * (lo + hi)).astype(np.float32),
+        "scales": np.linalg.norm(hi - lo, axis=1).astype(np.float32),
+        "bbox_extents": (hi - lo).astype(np.float32),
+    }
+
+
+def write_baseline_result(path, result: dict, *, config: DBSCANConfig | None = None) -> None:
+    """Write `dbscan_segment`'s result as a result file (.npz), atomically, with its settings."""
+    import json
+
+    from .io import atomic_write
+
+    arrays = {k: np.asarray(v) for k, v in result.items()}
+    if config is not None:
+        arrays["method"] = np.array(json.dumps({"name": "plane+dbscan", **asdict(config)}, sort_keys=True))
+    with atomic_write(path) as f:
+        np.savez_compressed(f, **arrays)

@@ -1,0 +1,383 @@
+"""ScanNet-style instance segmentation AP, as the EFEM authors compute it (reference §4).
+
+- IoU thresholds 0.50, 0.55, ..., 0.90; **AP** is their mean, **AP50** and **AP25** are the APs at
+  0.5 and 0.25.
+- Predicted masks with fewer than `min_region_size` (100) points are dropped. Ground-truth
+  instances that small are not counted, but a prediction that matches one is not a false positive.
+- Matching per threshold, greedy: ground-truth instances in index order, each over its overlapping
+  predictions in file order, skipping predictions already used; a prediction matches when its IoU is
+  strictly greater than the threshold. The first match is a true positive with that prediction's
+  confidence; a further match of the same instance is a false positive with the lower of the two
+  confidences (the instance keeps the higher). Every prediction that matches nothing is a false
+  positive (no void discount: the authors run the script without ``--scannet_flag``).
+- AP is ScanNet's precision-recall area: precision and recall at each distinct confidence, the
+  point (recall 0, precision 1) appended, and ``sum(p_i * (r_{i-1} - r_{i+1}) / 2)``.
+- Per class, the matches of all scenes are pooled; the class APs are averaged with `nanmean` (a
+  class without ground truth is NaN; with ground truth and no prediction, 0).
+
+Examples
+--------
+>>> from efem_np.evaluate import evaluate
+>>> gt = {"instance": instance, "semantic": semantic, "categories": ["mug"]}      # doctest: +SKIP
+>>> pred = {"masks": masks, "scores": scores, "categories": ["mug"] * len(masks)}  # doctest: +SKIP
+>>> evaluate([gt], [pred])["ap50"]                                                # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import pathlib
+
+import numpy as np
+
+__all__ = ["IOU_THRESHOLDS", "MIN_REGION_SIZE", "average_precision", "evaluate", "evaluate_files",
+           "pair_files", "format_table"]
+
+IOU_THRESHOLDS = np.arange(0.5, 0.95, 0.05)
+"""The nine thresholds AP averages over (0.50 ... 0.90, as ``np.arange(0.5, 0.95, 0.05)``)."""
+
+MIN_REGION_SIZE = 100
+AGNOSTIC = "object"
+
+
+def average_precision(y_true, y_score, hard_false_negatives: int) -> float:
+    """ScanNet's precision-recall area.
+
+    Parameters
+    ----------
+    y_true : (M,) bool or int
+        1 for a true positive, 0 for a false positive, one entry per matched or unmatched prediction.
+    y_score : (M,) float
+        Their confidences.
+    hard_false_negatives : int
+        Ground-truth instances no prediction matched.
+    """
+    y_true = np.asarray(y_true, np.float64)
+    y_score = np.asarray(y_score, np.float64)
+    order = np.argsort(y_score, kind="stable")
+    y_score_sorted, y_true_sorted = y_score[order], y_true[order]
+    cumsum = np.cumsum(y_true_sorted)
+    _, unique_idx = np.unique(y_score_sorted, return_index=True)
+    n_pr = len(unique_idx) + 1
+    n_examples = len(y_score_sorted)
+    n_true = cumsum[-1] if len(cumsum) else 0.0
+    precision, recall = np.zeros(n_pr), np.zeros(n_pr)
+    cumsum = np.append(cumsum, 0.0)  # so index -1 (the lowest threshold) reads 0
+    for k, i in enumerate(unique_idx):
+        # predictions at or above this confidence are the detections
+        below = cumsum[i - 1]
+        tp = n_true - below
+        fp = n_examples - i - tp
+        fn = below + hard_false_negatives
+        precision[k] = tp / (tp + fp)
+        recall[k] = tp / (tp + fn) if tp + fn > 0 else 0.0
+    precision[-1], recall[-1] = 1.0, 0.0
+    r = np.concatenate([[recall[0]], recall, [0.0]])
+    widths = np.convolve(r, [-0.5, 0, 0.5], "valid")
+    return float(np.dot(precision, widths))
+
+
+def _scene_instances(gt: dict, class_agnostic: bool):
+    """Ground-truth instances of one scene: (instance id, class name, point count) per instance."""
+    instance = np.asarray(gt["instance"])
+    semantic = np.asarray(gt["semantic"])
+    cats = list(gt.get("categories") or [gt["category"]])
+    ids, counts = np.unique(instance[instance >= 0], return_counts=True)
+    out = []
+    for i, c in zip(ids, counts):
+        if class_agnostic:
+            out.append((int(i), AGNOSTIC, int(c)))
+            continue
+        sem = semantic[instance == i]
+        s = int(np.bincount(sem).argmax())
+        if s >= 1:  # an instance labelled background is not an object to find
+            out.append((int(i), cats[s - 1], int(c)))
+    return out
+
+
+def _check_pair(gt: dict, pred: dict, where: str):
+    n = len(np.asarray(gt["instance"]))
+    masks = np.asarray(pred["masks"])
+    if masks.ndim != 2 or masks.shape[1] != n:
+        raise ValueError(f"{where}: the prediction's `masks` must be (K, {n}) (one row per instance, one column "
+                         f"per scene point); got shape {masks.shape}")
+    scores = np.asarray(pred["scores"], np.float64).reshape(-1)
+    if len(scores) != len(masks):
+        raise ValueError(f"{where}: `scores` must have one entry per mask ({len(masks)}); got {len(scores)}")
+    cats = pred.get("categories")
+    cats = [AGNOSTIC] * len(masks) if cats is None else [str(c) for c in np.asarray(cats).reshape(-1)]
+    if len(cats) != len(masks):
+        raise ValueError(f"{where}: `categories` must have one entry per mask ({len(masks)}); got {len(cats)}")
+    return masks.astype(bool), scores, cats
+
+
+def _match_scene(gt: dict, masks, scores, cats, class_agnostic: bool, min_region_size: int):
+    """Per class: the GT instances and the predictions with their intersections, ScanNet's association."""
+    instance = np.asarray(gt["instance"])
+    gts = _scene_instances(gt, class_agnostic)
+    k_max = int(instance.max()) + 1 if len(instance) and instance.max() >= 0 else 0
+    per_class = {}
+    for name in {c for _, c, _ in gts} | {AGNOSTIC if class_agnostic else c for c in cats}:
+        per_class[name] = {"gt": [(i, n) for i, c, n in gts if c == name], "pred": []}
+    for k in range(len(masks)):
+        name = AGNOSTIC if class_agnostic else cats[k]
+        size = int(masks[k].sum())
+        if size < min_region_size:
+            continue
+        inter = np.bincount(instance[masks[k]] + 1, minlength=k_max + 1)[1:]
+        per_class[name]["pred"].append((k, size, float(scores[k]), inter))
+    return per_class
+
+
+def _class_ap(scenes, th: float, min_region_size: int) -> float:
+    """AP of one class at one IoU threshold over the scenes' (gt, pred) association lists."""
+    y_true, y_score, hard_fn = [], [], 0
+    has_gt = has_pred = False
+    for entry in scenes:
+        gts = [(i, n) for i, n in entry["gt"] if n >= min_region_size]
+        preds = entry["pred"]
+        has_gt |= bool(gts)
+        has_pred |= bool(preds)
+        used = set()
+        cur_true = [1.0] * len(gts)
+        cur_score = [-math.inf] * len(gts)
+        cur_match = [False] * len(gts)
+        for g, (gi, gn) in enumerate(gts):
+            found = False
+            for k, pn, conf, inter in preds:
+                if k in used or inter[gi] == 0:
+                    continue
+                iou = inter[gi] / (gn + pn - inter[gi])
+                if iou > th:
+                    if cur_match[g]:
+                        # a second match: the lower confidence becomes a false positive
+                        lo, hi = min(cur_score[g], conf), max(cur_score[g], conf)
+                        cur_score[g] = hi
+                        cur_true.append(0.0)
+                        cur_score.append(lo)
+                        cur_match.append(True)
+                    else:
+                        found = True
+                        cur_match[g] = True
+                        cur_score[g] = conf
+                        used.add(k)
+            if not found:
+                hard_fn += 1
+        y_true += [t for t, m in zip(cur_true, cur_match) if m]
+        y_score += [s for s, m in zip(cur_score, cur_match) if m]
+        sizes = {i: n for i, n in entry["gt"]}  # small instances included: they excuse their matches
+        for k, pn, conf, inter in preds:
+            hit = any(inter[gi] / (sizes[gi] + pn - inter[gi]) > th for gi in sizes if inter[gi] > 0)
+            if not hit:
+                y_true.append(0.0)
+                y_score.append(conf)
+    if has_gt and has_pred:
+        return average_precision(y_true, y_score, hard_fn)
+    return 0.0 if has_gt else math.nan
+
+
+def evaluate(gt_scenes, predictions, *, class_agnostic: bool = False,
+             min_region_size: int = MIN_REGION_SIZE) -> dict:
+    """AP, AP50 and AP25 of predictions against ground-truth scenes.
+
+    Parameters
+    ----------
+    gt_scenes : list of dict
+        Scene dicts (`efem_np.io.read_scene`): ``instance`` (N,), ``semantic`` (N,) and
+        ``categories`` (or ``category``), semantic c >= 1 meaning ``categories[c - 1]``.
+    predictions : list of dict
+        One per scene, in the same order: ``masks`` (K, N) bool, ``scores`` (K,) and ``categories``
+        (K,) str (the result-file contract). Without categories every mask is class-agnostic.
+    class_agnostic : bool
+        Score every object against every prediction as one class (for methods that do not
+        classify, on multi-category scenes).
+    min_region_size : int
+
+    Returns
+    -------
+    dict
+        ``ap``, ``ap50``, ``ap25`` (class means), ``classes`` {name: {ap, ap50, ap25, ap_per_iou,
+        n_gt, n_pred}}, ``scenes`` (count).
+    """
+    if len(gt_scenes) != len(predictions):
+        raise ValueError(f"The parameters `gt_scenes` and `predictions` must have the same length; got "
+                         f"{len(gt_scenes)} and {len(predictions)}")
+    if isinstance(min_region_size, bool) or not isinstance(min_region_size, (int, np.integer)) or min_region_size < 0:
+        raise ValueError(f"The parameter `min_region_size` must be a non-negative int; got {min_region_size!r}")
+    by_class: dict = {}
+    for s, (gt, pred) in enumerate(zip(gt_scenes, predictions)):
+        masks, scores, cats = _check_pair(gt, pred, f"scene {s}")
+        for name, entry in _match_scene(gt, masks, scores, cats, class_agnostic, min_region_size).items():
+            by_class.setdefault(name, []).append(entry)
+    classes = {}
+    for name in sorted(by_class):
+        scenes = by_class[name]
+        n_gt = sum(sum(1 for _, n in e["gt"] if n >= min_region_size) for e in scenes)
+        if n_gt == 0:
+            continue  # predictions of a class absent from the ground truth: ScanNet gives NaN, skip it
+        per_iou = [_class_ap(scenes, float(th), min_region_size) for th in IOU_THRESHOLDS]
+        classes[name] = {"ap": float(np.nanmean(per_iou)), "ap50": per_iou[0],
+                         "ap25": _class_ap(scenes, 0.25, min_region_size),
+                         "ap_per_iou": dict(zip([round(float(t), 2) for t in IOU_THRESHOLDS], per_iou)),
+                         "n_gt": int(n_gt), "n_pred": int(sum(len(e["pred"]) for e in scenes))}
+
+    def mean(key):
+        vals = [c[key] for c in classes.values()]
+        return float(np.nanmean(vals)) if vals and not np.all(np.isnan(vals)) else math.nan
+
+    return {"ap": mean("ap"), "ap50": mean("ap50"), "ap25": mean("ap25"), "classes": classes,
+            "scenes": len(gt_scenes)}
+
+
+# ---------------------------------------------------------------------------------------------
+# Files
+
+
+def _read_prediction(path) -> dict:
+    """A result file's masks, scores and categories (the result-file contract)."""
+    p = pathlib.Path(path)
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"result file {str(p)!r} is not a readable .npz: {exc}") from exc
+    if "masks" not in data:
+        if "labels" not in data:
+            raise ValueError(f"result file {str(p)!r} has neither `masks` nor `labels`")
+        labels = data["labels"].astype(np.int64)
+        ids = np.unique(labels[labels >= 0])
+        data["masks"] = labels[None, :] == ids[:, None]
+        data.setdefault("scores", np.ones(len(ids)))
+    if "scores" not in data:
+        raise ValueError(f"result file {str(p)!r} has `masks` but no `scores`")
+    return {"masks": data["masks"], "scores": data["scores"], "categories": data.get("categories")}
+
+
+_RESULT_TAILS = (".result", "_result", ".pred", "_pred")
+
+
+def _collect(items, what: str, results: bool) -> dict:
+    """{key: path} for files and folders; a folder's files are keyed by their path inside it.
+
+    Result files may sit beside their scenes (``scene_000.npz``, ``scene_000.result.npz``): a
+    ground-truth folder skips files with a result ending, a prediction folder prefers them.
+    """
+    out, tailed = {}, set()
+    for item in items:
+        p = pathlib.Path(os.fspath(item))
+        if p.is_dir():
+            files = sorted(f for f in p.rglob("*.npz") if not f.name.startswith("."))
+            if not files:
+                raise FileNotFoundError(f"{what} folder {str(p)!r} holds no .npz files")
+            pairs = [(f, f.relative_to(p)) for f in files]
+        elif p.is_file():
+            pairs = [(p, pathlib.Path(p.name))]
+        else:
+            raise FileNotFoundError(f"{what} {str(p)!r} does not exist")
+        for f, rel in pairs:
+            key, is_result = _key(rel)
+            if p.is_dir() and is_result and not results:
+                continue
+            if key not in out or (results and is_result and key not in tailed):
+                out[key] = f
+                if is_result:
+                    tailed.add(key)
+    return out
+
+
+def _key(rel: pathlib.Path):
+    """(pairing key, whether the name has a result ending): scene_000.npz <-> scene_000.result.npz."""
+    stem = rel.with_suffix("").as_posix()
+    for tail in _RESULT_TAILS:
+        if stem.endswith(tail):
+            return stem[: -len(tail)], True
+    return stem, False
+
+
+def pair_files(gt, pred):
+    """Pair ground-truth scene files with result files.
+
+    Parameters
+    ----------
+    gt, pred : str, path-like or list of them
+        Files or folders (searched recursively for .npz). Files are paired by their path inside
+        the folder without the extension (``mug_z/scene_000``), a ``.result``/``_result`` ending
+        ignored (``efem-np segment`` and ``efem-np baseline`` write ``scene_000.result.npz``);
+        then by file name alone; and two lists of files of the same length in order.
+
+    Returns
+    -------
+    list of (gt_path, pred_path)
+    """
+    gt_items = [gt] if isinstance(gt, (str, os.PathLike)) else list(gt)
+    pred_items = [pred] if isinstance(pred, (str, os.PathLike)) else list(pred)
+    gmap, pmap = _collect(gt_items, "--gt", False), _collect(pred_items, "--pred", True)
+    missing = [k for k in gmap if k not in pmap]
+    if not missing:
+        return [(gmap[k], pmap[k]) for k in sorted(gmap)]
+    # by path inside the folders failed: try the file names alone, then the order of two equal lists
+    gname = {pathlib.PurePosixPath(k).name: v for k, v in gmap.items()}
+    pname = {pathlib.PurePosixPath(k).name: v for k, v in pmap.items()}
+    if len(gname) == len(gmap) and len(pname) == len(pmap) and all(k in pname for k in gname):
+        return [(gname[k], pname[k]) for k in sorted(gname)]
+    if len(gmap) == len(pmap) and all(pathlib.Path(os.fspath(i)).is_file() for i in gt_items + pred_items):
+        return list(zip(gmap.values(), pmap.values()))
+    shown = ", ".join(missing[:3]) + (f" and {len(missing) - 3} more" if len(missing) > 3 else "")
+    raise FileNotFoundError(f"no prediction for {len(missing)} of {len(gmap)} ground-truth scenes: {shown}")
+
+
+def _group_name(scene: dict) -> str:
+    if "category" in scene:
+        return scene["category"]
+    cats = scene["categories"]
+    return "kitchen" if sorted(cats) == ["bottle", "bowl", "can", "mug"] else "+".join(cats)
+
+
+def evaluate_files(gt, pred, *, class_agnostic: bool = False, min_region_size: int = MIN_REGION_SIZE) -> dict:
+    """`evaluate` per (category, setup) group of scene files and their result files.
+
+    Returns
+    -------
+    dict
+        ``groups``: list of {category, setup, scenes, ap, ap50, ap25, classes}, sorted; ``mean``:
+        {ap, ap50, ap25} averaged over the groups.
+    """
+    from .io import read_scene
+
+    groups: dict = {}
+    for gpath, ppath in pair_files(gt, pred):
+        scene = read_scene(gpath)
+        prediction = _read_prediction(ppath)
+        n = len(scene["points"])
+        if np.asarray(prediction["masks"]).shape[-1] != n:
+            raise ValueError(f"result file {str(ppath)!r} has masks over {np.asarray(prediction['masks']).shape[-1]} "
+                             f"points, but its scene {str(gpath)!r} has {n}")
+        key = (_group_name(scene), scene["setup"])
+        groups.setdefault(key, ([], []))
+        groups[key][0].append(scene)
+        groups[key][1].append(prediction)
+    out = []
+    for (cat, setup), (scenes, preds) in sorted(groups.items()):
+        res = evaluate(scenes, preds, class_agnostic=class_agnostic, min_region_size=min_region_size)
+        out.append({"category": cat, "setup": setup, **res})
+
+    def mean(key):
+        vals = [g[key] for g in out if not math.isnan(g[key])]
+        return float(np.mean(vals)) if vals else math.nan
+
+    return {"groups": out, "mean": {"ap": mean("ap"), "ap50": mean("ap50"), "ap25": mean("ap25")}}
+
+
+def format_table(result: dict) -> str:
+    """A markdown table of `evaluate_files`'s result: one row per group (and per class of mixed groups)."""
+    lines = ["| category | setup | scenes | AP | AP50 | AP25 |", "|---|---|---|---|---|---|"]
+    for g in result["groups"]:
+        lines.append(f"| {g['category']} | {g['setup']} | {g['scenes']} | {g['ap']:.3f} | {g['ap50']:.3f} | "
+                     f"{g['ap25']:.3f} |")
+        if len(g["classes"]) > 1:
+            for name, c in g["classes"].items():
+                lines.append(f"| - {name} | | | {c['ap']:.3f} | {c['ap50']:.3f} | {c['ap25']:.3f} |")
+    m = result["mean"]
+    lines.append(f"| mean | | | {m['ap']:.3f} | {m['ap50']:.3f} | {m['ap25']:.3f} |")
+    return "\n".join(lines)
