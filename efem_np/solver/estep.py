@@ -60,7 +60,9 @@ def weights_from_errors(sdf, deg, cfg: SolverConfig, step: int):
         nrm_ok = deg <= th_nrm
     exponent = np.where(sdf_ok, k_sdf * a, OUT_OF_THRESHOLD) + np.where(nrm_ok, k_nrm * deg, OUT_OF_THRESHOLD)
     w = np.exp(-exponent)
-    w[~np.isfinite(w)] = 0.0
+    # A NaN SDF or angle (a zero gradient) fails its threshold test, which alone would leave
+    # W = e^-100; it is set to exactly 0 so that it can never be drawn.
+    w[~(np.isfinite(w) & np.isfinite(a) & np.isfinite(deg))] = 0.0
     return w, sdf_ok & nrm_ok
 
 

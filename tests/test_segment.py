@@ -1,0 +1,180 @@
+"""End to end: `segment` and `solve` on scenes of spheres with the analytic sphere prior.
+
+The sphere prior (tests/solver_helpers.py) runs the real decoder, mesh extraction, codebook
+retrieval, Procrustes and ICP, so these tests check the solver's mechanics and its symmetries;
+accuracy with a trained mug prior is in test_segment_mug.py.
+"""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import efem_np
+from efem_np.solver.config import load_preset
+from efem_np.solver.solve import solve
+from solver_helpers import THREE_SPHERES, make_sphere_prior, sphere_scene
+
+FAST = {"init_count": [60]}
+
+
+@pytest.fixture(scope="module")
+def prior(tmp_path_factory):
+    return make_sphere_prior(tmp_path_factory.mktemp("sphere"))
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return sphere_scene(THREE_SPHERES)
+
+
+@pytest.fixture(scope="module")
+def seg(prior, scene):
+    pts, nrm, _ = scene
+    return efem_np.segment(pts, nrm, priors=(prior,), preset=FAST, seed=0)
+
+
+def iou(a, b):
+    return np.count_nonzero(a & b) / max(np.count_nonzero(a | b), 1)
+
+
+def ap50(gt, masks, scores):
+    """ScanNet-style AP at IoU 0.5 for one category (gt: (N,) instance ids, −1 background)."""
+    ids = [g for g in np.unique(gt) if g >= 0]
+    order = np.argsort(-np.asarray(scores), kind="stable")
+    used, tp = set(), []
+    for k in order:
+        hit = next((g for g in ids if g not in used and iou(masks[k], gt == g) > 0.5), None)
+        tp.append(hit is not None)
+        if hit is not None:
+            used.add(hit)
+    tp = np.array(tp, dtype=float)
+    if not len(ids):
+        return float("nan")
+    precision = np.cumsum(tp) / np.arange(1, len(tp) + 1)
+    recall = np.cumsum(tp) / len(ids)
+    ap, previous = 0.0, 0.0
+    for p, r, t in zip(precision, recall, tp):
+        if t:
+            ap += p * (r - previous)
+            previous = r
+    return ap
+
+
+def test_three_spheres_are_found(seg, scene):
+    _, _, inst = scene
+    assert len(seg) == 3
+    assert ap50(inst, seg.masks, seg.scores) == 1.0
+    assert np.all(seg.scores > 0.5) and np.all(np.diff(seg.scores) <= 0)
+    # poses: a canonical sphere of radius 0.5 centred at 0 → world radius 0.05 at the sphere centre
+    np.testing.assert_allclose(seg.scales, 0.1, rtol=0.05)
+    for k in range(3):
+        g = np.bincount(inst[seg.masks[k]] + 1).argmax() - 1
+        np.testing.assert_allclose(seg.translations[k], THREE_SPHERES[g], atol=0.01)
+        assert np.allclose(seg.rotations[k].T @ seg.rotations[k], np.eye(3), atol=1e-9)
+        assert np.isclose(np.linalg.det(seg.rotations[k]), 1.0)
+    np.testing.assert_allclose(seg.bbox_extents, 0.1, atol=0.01)
+
+
+def test_labels_are_the_most_confident_mask(seg):
+    assert seg.labels.dtype == np.int32 and seg.labels.shape == (seg.masks.shape[1],)
+    for i in range(seg.masks.shape[1]):
+        holders = np.flatnonzero(seg.masks[:, i])
+        assert seg.labels[i] == (holders[0] if len(holders) else -1)
+
+
+def test_meshes_are_world_frame_spheres(seg):
+    assert len(seg.meshes) == len(seg)
+    for mesh, t in zip(seg.meshes, seg.translations):
+        r = np.linalg.norm(mesh.vertices - mesh.vertices.mean(axis=0), axis=1)
+        assert abs(r.mean() - 0.05) < 0.004 and mesh.volume > 0
+
+
+def test_to_open3d_and_save_roundtrip(seg, tmp_path):
+    pcd = seg.to_open3d()
+    assert len(pcd.points) == len(seg.labels)
+    colours = np.asarray(pcd.colors)
+    assert np.allclose(colours[seg.labels < 0], 0.6) and not np.allclose(colours[seg.labels == 0], 0.6)
+    seg.save(tmp_path / "r.npz", mesh_dir=tmp_path / "meshes")
+    back = efem_np.io.read_result(tmp_path / "r.npz")
+    assert back["labels"].dtype == np.int32 and back["masks"].dtype == bool
+    assert back["scores"].dtype == np.float32 and back["categories"].tolist() == ["sphere"] * 3
+    for key in ("labels", "masks", "rotations", "translations", "scales", "bbox_extents"):
+        np.testing.assert_array_equal(back[key], getattr(seg, key))
+    assert len(list((tmp_path / "meshes").glob("r_*_sphere.ply"))) == 3
+
+
+def test_permuting_the_points_permutes_the_labels(prior, scene, seg):
+    pts, nrm, _ = scene
+    perm = np.random.default_rng(5).permutation(len(pts))
+    other = efem_np.segment(pts[perm], nrm[perm], priors=(prior,), preset=FAST, seed=0)
+    np.testing.assert_array_equal(other.labels, seg.labels[perm])
+    np.testing.assert_array_equal(other.masks, seg.masks[:, perm])
+    np.testing.assert_array_equal(other.scores, seg.scores)
+    np.testing.assert_allclose(other.translations, seg.translations)
+
+
+def test_same_seed_same_result_whatever_the_thread_count(prior, scene, seg, monkeypatch):
+    pts, nrm, _ = scene
+    monkeypatch.setenv("EFEM_NP_THREADS", "1")
+    one = efem_np.segment(pts, nrm, priors=(prior,), preset=FAST, seed=0)
+    np.testing.assert_array_equal(one.labels, seg.labels)
+    np.testing.assert_array_equal(one.scores, seg.scores)
+    np.testing.assert_array_equal(one.rotations, seg.rotations)
+    np.testing.assert_array_equal(one.translations, seg.translations)
+
+
+def test_other_seed_same_objects(prior, scene, seg):
+    pts, nrm, inst = scene
+    other = efem_np.segment(pts, nrm, priors=(prior,), preset=FAST, seed=7)
+    assert ap50(inst, other.masks, other.scores) == 1.0
+
+
+def test_similarity_transform_moves_poses_and_keeps_masks(prior, scene):
+    """The solver on s·R·x + t, with the same point order (so the same random draws pick the same
+    points) and the metric settings scaled by s, gives the same masks and transformed poses.
+
+    Only rounding differs between the two runs. It flips a rare Bernoulli or multinomial draw, after
+    which the draws differ (the runs start alike and must converge to the same objects), so masks
+    are compared by IoU and poses with tolerances.
+    """
+    pts, nrm, _ = scene
+    cfg = load_preset("mug", FAST)
+    r = Rotation.from_euler("xyz", [30, -50, 110], degrees=True).as_matrix()
+    s, t = 2.5, np.array([3.0, -1.0, 0.7])
+    base = solve(pts, nrm, [prior], [cfg], up=(0, 0, 1), rng=np.random.default_rng(0))
+    moved = solve((s * pts.astype(np.float64) @ r.T + t).astype(np.float32), (nrm @ r.T).astype(np.float32),
+                  [prior], [cfg.scaled(s)], up=r[:, 2], rng=np.random.default_rng(0))
+    assert len(base.masks) == len(moved.masks) == 3
+    n = len(pts)
+    for k in range(3):
+        a = np.zeros(n, bool)
+        a[base.masks[k]] = True
+        j = int(np.argmin([np.linalg.norm(s * r @ base.translations[k] + t - mt) for mt in moved.translations]))
+        b = np.zeros(n, bool)
+        b[moved.masks[j]] = True
+        assert iou(a, b) > 0.95
+        centre = np.asarray(base.latents[k].center[0], np.float64)
+        np.testing.assert_allclose(moved.latents[j].center[0], s * r @ centre + t, atol=1e-4 * s)
+        # The translation also carries R·(codebook centroid) for an arbitrary sphere rotation R
+        # (the sampled codebook sphere's centroid is ~5e-3 canonical units off 0): millimetres.
+        np.testing.assert_allclose(moved.translations[j], s * r @ base.translations[k] + t, atol=5e-3 * s)
+        np.testing.assert_allclose(moved.scales[j], s * base.scales[k], rtol=1e-3)
+        np.testing.assert_allclose(moved.bbox_extents[j], s * base.bbox_extents[k], rtol=0.05)
+        np.testing.assert_allclose(moved.scores[j], base.scores[k], atol=0.05)
+        # A sphere has no orientation: its rotation is whatever the codes of the drawn samples and
+        # ICP make of it, so only its properness is checked here. Rotations are checked on an
+        # asymmetric shape in test_solver_units.py::test_pose_from_codebook_recovers_a_similarity.
+        assert np.isclose(np.linalg.det(moved.rotations[j]), 1.0)
+
+
+def test_scene_without_objects_gives_zero_instances(prior):
+    pts, nrm, _ = sphere_scene([])
+    seg = efem_np.segment(pts, nrm, priors=(prior,), preset=FAST, seed=0)
+    assert len(seg) == 0 and seg.masks.shape == (0, len(pts)) and np.all(seg.labels == -1)
+    assert seg.rotations.shape == (0, 3, 3) and seg.categories.shape == (0,)
+
+
+def test_zero_phase_two_and_one_episode_settings_run(prior, scene):
+    pts, nrm, inst = scene
+    seg = efem_np.segment(pts, nrm, priors=(prior,), preset={"init_count": [60], "phase2_steps": 0}, seed=0)
+    assert ap50(inst, seg.masks, seg.scores) == 1.0

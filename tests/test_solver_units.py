@@ -1,0 +1,268 @@
+"""The solver's stages one by one, against hand computations and distributions."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from scipy.sparse import csr_matrix
+
+from efem_np.solver.config import SolverConfig, load_preset, parse_override, preset_names
+from efem_np.solver.estep import normal_angle, schedule, weights_from_errors
+from efem_np.solver.joint import sample_joint
+from efem_np.solver.mstep import multinomial_rows, sample_independent
+from efem_np.solver.proposals import Pool, Ragged, Scene, init_pool
+from efem_np.solver.reject import pose_one, prepare_codebook, proper_procrustes, sample_surface
+from efem_np.solver.removal import duplicate_keep, inclusion_keep
+
+
+def ragged(rows):
+    owner = np.concatenate([np.full(len(r), i) for i, r in enumerate(rows)]).astype(np.int64)
+    index = np.concatenate([np.asarray(r, np.int64) for r in rows])
+    return Ragged.from_rows(owner, index, len(rows))[0]
+
+
+# -- packed rows --------------------------------------------------------------------------------------
+
+def test_ragged_sorts_rows_takes_and_looks_up():
+    r = ragged([[5, 1, 3], [], [2, 0]])
+    assert r.offsets.tolist() == [0, 3, 3, 5] and r.index.tolist() == [1, 3, 5, 0, 2]
+    sub, entries = r.take([2, 0])
+    assert sub.index.tolist() == [0, 2, 1, 3, 5] and entries.tolist() == [3, 4, 0, 1, 2]
+    assert r.lookup([0, 0, 2, 1], [3, 2, 2, 0]).tolist() == [1, -1, 4, -1]
+    dense = r.to_sparse(n_points=6).toarray()
+    assert dense.tolist()[2] == [1, 0, 1, 0, 0, 0]
+
+
+def test_radius_search_matches_brute_force_and_excludes():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-1, 1, (2000, 3)).astype(np.float32)
+    scene = Scene(pts, np.tile([0, 0, 1.0], (2000, 1)))
+    centres = pts[:7]
+    exclude = rng.random(2000) < 0.3
+    got = scene.radius_search(centres, 0.3, exclude=exclude)
+    got_cyl = scene.radius_search(centres, 0.3, cylinder=True)
+    for k, c in enumerate(centres):
+        d = np.linalg.norm(pts - c, axis=1)
+        assert set(got.row(k)) == set(np.flatnonzero((d < 0.3) & ~exclude))
+        d2 = np.linalg.norm(pts[:, :2] - c[:2], axis=1)
+        assert set(got_cyl.row(k)) == set(np.flatnonzero(d2 < 0.3))
+        assert np.all(np.diff(got.row(k)) > 0)
+
+
+def test_init_pool_crops_around_available_anchors():
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(0, 1, (3000, 3)).astype(np.float32)
+    available = pts[:, 0] < 0.5
+    pool = init_pool(Scene(pts, np.tile([0, 0, 1.0], (3000, 1))), available, 20, 0.1, "sphere",
+                     np.random.default_rng(0), 0, 100)
+    assert len(pool) == 20 and pool.ids.tolist() == list(range(100, 120))
+    assert np.all(available[pool.support.index]) and np.all(pool.weight == 1)
+    for k in range(20):
+        row = pts[pool.support.row(k)]
+        # each crop is a ball of radius 0.1 around one of its own points (the anchor)
+        assert min(np.linalg.norm(row - a, axis=1).max() for a in row) < 0.2
+
+
+# -- M-step ----------------------------------------------------------------------------------------
+
+def test_multinomial_rows_follows_the_weights():
+    rows = ragged([[0, 1, 2], [3, 4]])
+    w = np.array([1.0, 3.0, 0.0, 1e-30, 3e-30])          # tiny row weights must still be exact
+    pos = multinomial_rows(rows, w, 40000, np.random.default_rng(0))
+    assert pos.shape == (2, 40000)
+    f0 = np.bincount(pos[0], minlength=5)[:3] / 40000
+    f1 = np.bincount(pos[1], minlength=5)[3:] / 40000
+    np.testing.assert_allclose(f0, [0.25, 0.75, 0.0], atol=0.01)
+    np.testing.assert_allclose(f1, [0.25, 0.75], atol=0.01)
+
+
+def test_multinomial_all_zero_row_is_uniform_and_empty_row_refused():
+    rows = ragged([[0, 1]])
+    pos = multinomial_rows(rows, np.zeros(2), 20000, np.random.default_rng(0))
+    assert abs(np.mean(pos == 0) - 0.5) < 0.02
+    with pytest.raises(ValueError, match="at least one point"):
+        multinomial_rows(ragged([[0], []]), np.ones(1), 3, np.random.default_rng(0))
+
+
+def test_bernoulli_with_omega_then_raw_weights():
+    # W = 1e-4 = Ω: kept with probability 1/2, then drawn in proportion to the raw W.
+    rows = ragged([[0, 1]])
+    pool = Pool(0, np.array([0]), rows, np.array([1.0, 1e-4]))
+    hits = [np.mean(sample_independent(pool, 10, 1e-4, np.random.default_rng(s)) == 1) for s in range(3000)]
+    # P(point 1 kept) = 0.5; if kept, each draw picks it with 1e-4 / (1 + 1e-4).
+    assert np.mean(hits) < 0.01
+    lone = Pool(0, np.array([0]), rows, np.array([0.0, 1e-4]))      # only point 1 has weight
+    assert np.all(sample_independent(lone, 50, 1e-4, np.random.default_rng(0)) == 1)
+
+
+# -- E-step ----------------------------------------------------------------------------------------
+
+def test_schedule_is_truncated_linear():
+    assert schedule((3, 30), 0, 10) == 3 and schedule((3, 30), 5, 10) == 16.5
+    assert schedule((3, 30), 10, 10) == 30 and schedule((3, 30), 17, 10) == 30
+
+
+def test_weights_follow_the_authors_formula():
+    cfg = SolverConfig()
+    sdf = np.array([0.0, 0.05, -0.05, 0.2, 0.01, np.nan])
+    deg = np.array([0.0, 10.0, 50.0, 0.0, 80.0, 0.0])
+    w, inlier = weights_from_errors(sdf, deg, cfg, step=12)        # end values: k 30 / 0.006, th 0.07 / 60
+    expect = np.exp(-np.array([0, 30 * 0.05 + 0.06, 30 * 0.05 + 0.3, 100, 0.3 + 100, np.nan]))
+    np.testing.assert_allclose(w[:5], expect[:5], rtol=1e-12)
+    assert w[5] == 0 and inlier.tolist() == [True, True, True, False, False, False]
+
+
+def test_normal_angle_is_signed():
+    obs = np.array([[0, 0, 1.0], [0, 0, 1.0], [0, 0, 1.0]])
+    grad = np.array([[0, 0, 5.0], [0, 0, -2.0], [0, 3.0, 3.0]])
+    np.testing.assert_allclose(normal_angle(obs, grad), [0, 180, 45], atol=1e-6)
+
+
+# -- removal -----------------------------------------------------------------------------------------
+
+def masks_of(rows, n=20):
+    return csr_matrix(np.array([[i in r for i in range(n)] for r in rows], dtype=float))
+
+
+def test_duplicates_keep_the_best_s1_of_each_group():
+    a, b = list(range(0, 10)), list(range(10, 20))
+    m = masks_of([a, a[:9], b, b, a])
+    keep = duplicate_keep(m, np.array([0.2, 0.9, 0.5, 0.5, 0.1]), 0.7)
+    assert keep.tolist() == [False, True, True, False, False]   # tie 0.5/0.5: the first stays
+
+
+def test_duplicates_with_zero_scores_keep_a_group_member():
+    # The authors' argmax over all proposals would re-activate proposal 0 (not in the group).
+    m = masks_of([list(range(10, 20)), list(range(0, 10)), list(range(0, 10))])
+    keep = duplicate_keep(m, np.array([0.5, 0.0, 0.0]), 0.7)
+    assert keep.tolist() == [True, True, False]
+
+
+def test_inclusion_removes_contained_proposals_in_order():
+    m = masks_of([list(range(0, 5)), list(range(0, 10)), list(range(12, 20))])
+    assert inclusion_keep(m, np.ones(3, bool), 0.8).tolist() == [False, True, True]
+    assert inclusion_keep(m, np.array([True, False, True]), 0.8).tolist() == [True, False, True]
+
+
+# -- joint phase -------------------------------------------------------------------------------------
+
+def test_joint_sampling_shares_points_by_score_times_weight():
+    # Point 0 is claimed by both proposals: S·W = 0.3 vs 0.1 (Ω tiny), so A owns it 3/4 of the time.
+    rows_a, rows_b = ragged([[0, 1]]), ragged([[0, 2]])
+    a = Pool(0, np.array([0]), rows_a, np.array([1.0, 1.0]), s1=np.array([0.3]))
+    b = Pool(1, np.array([1]), rows_b, np.array([1.0, 1.0]), s1=np.array([0.1]))
+    share = []
+    for seed in range(400):
+        sa, sb = sample_joint([a, b], 3, [50, 50], 1e-9, np.random.default_rng(seed))
+        share.append(np.any(sa == 0))
+        assert not np.any(sb == 1) and not np.any(sa == 2)
+    assert abs(np.mean(share) - 0.75) < 0.07
+
+
+def test_joint_sampling_gives_an_unowned_proposal_its_best_free_point():
+    rows = ragged([[0, 1, 2]])
+    pool = Pool(0, np.array([0]), rows, np.array([1e-12, 3e-12, 2e-12]), s1=np.array([1.0]))
+    (samples,) = sample_joint([pool], 3, [20], 1.0, np.random.default_rng(0))   # Ω dwarfs S·W
+    assert np.all(samples == 1)
+
+
+# -- rejection: pose ------------------------------------------------------------------------------
+
+def test_proper_procrustes_never_reflects():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(50, 3))
+    r = Rotation.random(random_state=1).as_matrix()
+    np.testing.assert_allclose(proper_procrustes((a @ r.T).T @ a), r, atol=1e-10)
+    mirrored = a * [1, 1, -1]                    # best orthogonal fit is a reflection
+    got = proper_procrustes(mirrored.T @ a)
+    assert np.isclose(np.linalg.det(got), 1.0)
+
+
+def test_surface_samples_are_on_the_faces_with_their_normals():
+    import trimesh
+
+    box = trimesh.creation.box((1.0, 2.0, 3.0))
+    pts, nrm = sample_surface(box.vertices, box.faces, 3000, np.random.default_rng(0))
+    on_face = np.isclose(np.abs(pts), [0.5, 1.0, 1.5]).any(axis=1)
+    assert on_face.all()
+    np.testing.assert_allclose(np.abs(nrm).max(axis=1), 1.0)
+    assert np.all((pts * nrm).sum(axis=1) > 0)                       # outward
+    # area weighting: the two 1x2 faces hold 4 of the 22 units of area
+    assert abs(np.mean(np.isclose(np.abs(pts[:, 2]), 1.5)) - 4 / 22) < 0.02
+
+
+def test_pose_from_codebook_recovers_a_similarity(tmp_path):
+    from solver_helpers import SphereFitPrior, SMALL, sphere_params
+    from efem_np.codebook import pca_basis
+    from efem_np.nn.weights import load_weights, save_weights
+
+    path = save_weights(tmp_path / "p.npz", sphere_params(), SMALL, categories=["x"], up_axis="z")
+    prior = SphereFitPrior(load_weights(path))
+    rng = np.random.default_rng(3)
+    # An asymmetric canonical shape: an ellipsoid with a bump.
+    v = rng.normal(size=(4000, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    shape = v * [0.5, 0.3, 0.2] + np.where(v[:, :1] > 0.8, 0.15, 0.0) * [1, 0, 0]
+    lat = prior.encode(shape[rng.integers(0, 4000, SMALL.n_points)][None])
+    basis, proj, var = pca_basis(lat.z_so3)
+    cb = prepare_codebook({"z_so3": lat.z_so3, "z_inv": lat.z_inv, "scale": lat.scale, "center": lat.center,
+                           "z_so3_proj": proj, "pcl": shape[None].astype(np.float16)})
+    r = Rotation.from_euler("zyx", [40, 25, -60], degrees=True).as_matrix()
+    s, t = 0.2, np.array([1.0, -2.0, 0.5])
+    world = s * shape @ r.T + t
+    obs = lat.transformed(r, s, t)
+    cfg = SolverConfig(retrieval_k=(1, 0, 0), icp_iterations=3)
+    rot, trans, scale, s_db, score = pose_one(world, np.asarray(obs.center[0], np.float64), obs.z_so3[0],
+                                              obs.z_inv[0], float(obs.scale[0]), cb, cfg)
+    angle = np.degrees(Rotation.from_matrix(rot @ r.T).magnitude())
+    assert angle < 3 and abs(scale - s) < 1e-3 * s and score > 0.9
+    np.testing.assert_allclose(trans, t, atol=0.01 * s)
+
+
+# -- presets -------------------------------------------------------------------------------------------
+
+def test_every_shipped_preset_loads_and_mirrors_the_reference():
+    assert {"mug", "mug_synthetic", "kitchen", "chair", "chair_synthetic", "chair_scannet"} <= set(preset_names())
+    mug = load_preset("mug")
+    assert mug.init_count == (400,) and mug.init_radius == 0.07 and mug.error_radius == 0.11
+    assert mug.sdf_th == (0.1, 0.07) and mug.scale_radial == (0.03, 0.08)
+    assert load_preset("mug_synthetic").sdf_th == (0.1, 0.1)
+    scannet = load_preset("chair_scannet")
+    assert scannet.init_crop == "cylinder" and scannet.episodes == 3 and scannet.orientation_range == (0, 35)
+    assert load_preset("chair").retrieval_k == (23, 1, 1) and load_preset("chair").n_store == 30000
+
+
+def test_preset_overrides_from_mapping_yaml_and_text(tmp_path):
+    assert load_preset({"init_count": [50]}).init_count == (50,)
+    assert load_preset("chair", {"phase2_steps": 0}).phase2_steps == 0
+    f = tmp_path / "p.yaml"
+    f.write_text("init_radius: 0.1\nphase1_steps: 3\n")
+    cfg = load_preset(f)
+    assert cfg.init_radius == 0.1 and cfg.phase1_steps == 3 and cfg.error_radius == SolverConfig().error_radius
+    assert parse_override("init_crop=cylinder") == ("init_crop", "cylinder")
+    assert parse_override("sdf_k=[1, 2]") == ("sdf_k", [1, 2])
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"init_radus": 0.1}, "unknown solver setting `init_radus`"),
+    ({"init_crop": "cube"}, "`init_crop`"),
+    ({"sdf_k": [1]}, "`sdf_k`"),
+    ({"phase1_steps": -1}, "`phase1_steps`"),
+    ({"mesh_resolution": 100}, "`mesh_resolution`"),
+    ({"init_radius": 0}, "`init_radius`"),
+])
+def test_bad_settings_are_named(bad, match):
+    with pytest.raises(ValueError, match=match):
+        load_preset("mug", bad)
+
+
+def test_unknown_preset_name_lists_the_shipped_ones():
+    with pytest.raises(ValueError, match="mug_synthetic"):
+        load_preset("mugs")
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        parse_override("init_count")
+
+
+def test_scaled_config_scales_lengths_only():
+    cfg = load_preset("mug").scaled(2.0)
+    assert cfg.init_radius == 0.14 and cfg.error_radius == 0.22 and cfg.scale_height == (0.03, 0.2)
+    assert cfg.sdf_th == (0.1, 0.07) and cfg.coverage_sdf_th == 0.03
