@@ -147,13 +147,12 @@ def dbscan_segment(points, *, category: str = "object", config: DBSCANConfig | N
 
 
 def write_baseline_result(path, result: dict, *, config: DBSCANConfig | None = None) -> None:
-    """Write `dbscan_segment`'s result as a result file (.npz), atomically, with its settings."""
+    """Write `dbscan_segment`'s result as a result file (`efem_np.io.write_result`), with its settings."""
     import json
 
-    from .io import atomic_write
+    from .io import write_result
 
-    arrays = {k: np.asarray(v) for k, v in result.items()}
+    extra = {}
     if config is not None:
-        arrays["method"] = np.array(json.dumps({"name": "plane+dbscan", **asdict(config)}, sort_keys=True))
-    with atomic_write(path) as f:
-        np.savez_compressed(f, **arrays)
+        extra["method"] = np.array(json.dumps({"name": "plane+dbscan", **asdict(config)}, sort_keys=True))
+    write_result(path, **result, **extra)

@@ -414,6 +414,15 @@ def _cmd_baseline(args) -> int:
     from .baseline import DBSCANConfig, dbscan_segment, write_baseline_result
     from .io import POINT_CLOUD_SUFFIXES, read_points, read_scene
 
+    overrides = {k: v for k, v in (("eps", args.eps), ("min_points", args.min_points),
+                                   ("plane_distance", args.plane_distance), ("max_planes", args.max_planes))
+                 if v is not None}
+    for key in ("eps", "plane_distance"):
+        if key in overrides and not overrides[key] > 0:
+            raise ValueError(f"--{key.replace('_', '-')} must be > 0; got {overrides[key]}")
+    for key in ("min_points", "max_planes"):
+        if key in overrides and overrides[key] < 1:
+            raise ValueError(f"--{key.replace('_', '-')} must be >= 1; got {overrides[key]}")
     jobs = []
     for item in args.scenes:
         p = Path(item)
@@ -427,15 +436,6 @@ def _cmd_baseline(args) -> int:
             jobs.append((p, Path(p.name)))
         else:
             raise FileNotFoundError(f"scene {item} does not exist")
-    overrides = {k: v for k, v in (("eps", args.eps), ("min_points", args.min_points),
-                                   ("plane_distance", args.plane_distance), ("max_planes", args.max_planes))
-                 if v is not None}
-    for key in ("eps", "plane_distance"):
-        if key in overrides and not overrides[key] > 0:
-            raise ValueError(f"--{key.replace('_', '-')} must be > 0; got {overrides[key]}")
-    for key in ("min_points", "max_planes"):
-        if key in overrides and overrides[key] < 1:
-            raise ValueError(f"--{key.replace('_', '-')} must be >= 1; got {overrides[key]}")
     out_root = Path(args.out)
     counts = []
     for path, rel in tqdm(jobs, desc="baseline", disable=args.quiet):

@@ -235,7 +235,11 @@ def evaluate(gt_scenes, predictions, *, class_agnostic: bool = False,
 
 
 def _read_prediction(path) -> dict:
-    """A result file's masks, scores and categories (the result-file contract)."""
+    """A result file's masks, scores and categories.
+
+    Lenient on purpose (unlike `efem_np.io.read_result`): another method's predictions need only
+    ``masks`` and ``scores`` (or ``labels`` alone, every instance at confidence 1) to be scored.
+    """
     p = pathlib.Path(path)
     try:
         with np.load(p, allow_pickle=False) as z:
