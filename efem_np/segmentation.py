@@ -320,16 +320,16 @@ def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress
             normals = file_normals
         points = file_points
     min_points = max(c.min_proposal_size for c in configs)
-    cloud = as_point_cloud(points, "points", normals=normals, dtype=np.float32, min_points=1,
+    cloud = as_point_cloud(points, "points", normals=normals, dtype=np.float32, min_points=0,
                            finite="drop", zero_normals="mask")
     n_input = len(cloud.keep)
     dropped = n_input - len(cloud.points)
-    if dropped:
-        warnings.warn(f"segment: dropped {dropped} of {n_input} points with NaN or inf coordinates or normals; "
-                      f"they are labelled background", UserWarning, stacklevel=2)
     if len(cloud.points) < min_points:
         raise ValueError(f"The parameter `points` must hold at least {min_points} finite points (the smallest "
                          f"instance the preset accepts, `min_proposal_size`); got {len(cloud.points)}")
+    if dropped:
+        warnings.warn(f"segment: dropped {dropped} of {n_input} points with NaN or inf coordinates or normals; "
+                      f"they are labelled background", UserWarning, stacklevel=2)
     pts = cloud.points
     nrm = cloud.normals
     if nrm is None or not cloud.normals_valid.all():
