@@ -68,10 +68,12 @@ class Segmentation:
     points : (N, 3) float32
         The input points, NaN in the rows that were dropped as non-finite.
     timings : dict of str → seconds
+        Time per solver stage (and ``prepare``: validation and normals; ``total``).
+    active_counts : list of (step, [active proposals per prior])
     """
 
     def __init__(self, *, labels, masks, scores, categories, rotations, translations, scales, bbox_extents,
-                 stationarity=None, coverage=None, points=None, meshes=None, timings=None):
+                 stationarity=None, coverage=None, points=None, meshes=None, timings=None, active_counts=None):
         k = len(scores)
         self.labels = np.asarray(labels, dtype=np.int32)
         self.masks = np.asarray(masks, dtype=bool).reshape(k, len(self.labels))
@@ -86,6 +88,7 @@ class Segmentation:
         self.points = None if points is None else np.asarray(points, dtype=np.float32)
         self._meshes = meshes
         self.timings = dict(timings or {})
+        self.active_counts = list(active_counts or [])
 
     def __len__(self) -> int:
         return len(self.scores)
@@ -365,4 +368,5 @@ def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress
                         rotations=result.rotations[rank], translations=result.translations[rank],
                         scales=result.scales[rank], bbox_extents=result.bbox_extents[rank],
                         stationarity=result.s1[rank], coverage=result.coverage[rank], points=raw_points,
-                        meshes=[result.meshes[i] for i in rank], timings=timings)
+                        meshes=[result.meshes[i] for i in rank], timings=timings,
+                        active_counts=result.active_counts)
