@@ -55,16 +55,41 @@ class DBSCANConfig:
     seed: int = 0
 
     @classmethod
-    def for_category(cls, category: str, **overrides) -> "DBSCANConfig":
+    def for_category(cls, category: str, setup: str | None = None, **overrides) -> "DBSCANConfig":
         """Defaults for table-top objects (3 mm voxels), or for chairs (1.5 cm voxels, metre-sized objects).
 
         `eps` is 5/3 of the scenes' voxel size in both: just over the spacing of neighbouring
-        surface points, so that blobs touching by a few points still split.
+        surface points, so that blobs touching by a few points still split. For ``setup="shelf"``
+        up to six planes holding 5 % of the scene each are removed (the boards and walls, which
+        otherwise join every object into one blob); elsewhere that would cut planes through
+        groups of objects, so only the support is removed.
         """
         base = cls()
         if category == "chair":
             base = replace(base, plane_distance=0.02, eps=0.025, min_size=0.3, max_size=2.0)
+        if setup == "shelf":
+            base = replace(base, max_planes=6, min_plane_fraction=0.05)
         return replace(base, **overrides)
+
+
+def _refit_plane(points: np.ndarray, inliers: np.ndarray, distance: float, rounds: int = 3) -> np.ndarray:
+    """Least-squares plane through RANSAC's inliers, and the points within `distance` of it.
+
+    Open3D runs its RANSAC iterations on several threads drawing from one random stream, so even
+    seeded, the best plane can change with thread timing; refitting to the inliers lands on the
+    same plane from any of those nearly equal hypotheses, which makes the baseline repeatable.
+    """
+    for _ in range(rounds):
+        if len(inliers) < 3:
+            break
+        q = points[inliers]
+        c = q.mean(axis=0)
+        normal = np.linalg.svd(q - c, full_matrices=False)[2][-1]
+        new = np.flatnonzero(np.abs((points - c) @ normal) <= distance)
+        if np.array_equal(new, inliers):
+            break
+        inliers = new
+    return inliers
 
 
 def dbscan_segment(points, *, category: str = "object", config: DBSCANConfig | None = None) -> dict:
@@ -105,9 +130,10 @@ def dbscan_segment(points, *, category: str = "object", config: DBSCANConfig | N
         pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[idx]))
         _, inliers = pcd.segment_plane(distance_threshold=float(cfg.plane_distance), ransac_n=int(cfg.ransac_n),
                                        num_iterations=int(cfg.iterations))
+        inliers = _refit_plane(pts[idx], np.asarray(inliers, np.int64), float(cfg.plane_distance))
         if p > 0 and len(inliers) < cfg.min_plane_fraction * n:
             break
-        keep[idx[np.asarray(inliers, np.int64)]] = False
+        keep[idx[inliers]] = False
     idx = np.flatnonzero(keep)
     labels = np.full(n, -1, np.int32)
     masks, sizes, boxes = [], [], []

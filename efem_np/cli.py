@@ -401,7 +401,7 @@ def _add_baseline(subparsers) -> None:
     p.add_argument("--min-points", type=int, help="DBSCAN core-point count (default: 5)")
     p.add_argument("--plane-distance", type=float, help="plane inlier distance in metres (default: 0.006, "
                                                         "chairs 0.02)")
-    p.add_argument("--max-planes", type=int, help="planes to remove at most (default: 1)")
+    p.add_argument("--max-planes", type=int, help="planes to remove at most (default: 1; shelf scenes 6)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_baseline)
 
@@ -439,13 +439,16 @@ def _cmd_baseline(args) -> int:
     out_root = Path(args.out)
     counts = []
     for path, rel in tqdm(jobs, desc="baseline", disable=args.quiet):
+        setup = None
         if path.suffix.lower() == ".npz":
             scene = read_scene(path)
-            points, category = scene["points"], args.category or scene["categories"][0]
+            # the baseline does not classify: clusters of a mixed scene are plain objects (eval --class-agnostic)
+            default = scene["categories"][0] if len(scene["categories"]) == 1 else "object"
+            points, category, setup = scene["points"], args.category or default, scene["setup"]
         else:
             points, _ = read_points(path)
             category = args.category or "object"
-        cfg = DBSCANConfig.for_category(category, **overrides)
+        cfg = DBSCANConfig.for_category(category, setup, **overrides)
         result = dbscan_segment(points, category=category, config=cfg)
         target = out_root / rel.with_name(rel.stem + ".result.npz")
         target.parent.mkdir(parents=True, exist_ok=True)

@@ -79,6 +79,13 @@ def test_result_file_follows_the_contract(tmp_path):
     assert back["rotations"].shape == (2, 3, 3) and '"plane+dbscan"' in str(back["method"])
 
 
+def test_setup_and_category_defaults():
+    assert DBSCANConfig.for_category("mug").max_planes == 1
+    assert DBSCANConfig.for_category("mug", "shelf").max_planes == 6
+    chair = DBSCANConfig.for_category("chair", eps=0.03)
+    assert (chair.eps, chair.plane_distance, chair.max_size) == (0.03, 0.02, 2.0)
+
+
 def test_bad_input_is_refused():
     with pytest.raises(ValueError, match=r"`points` must be an \(N, 3\) array"):
         dbscan_segment(np.zeros((10, 2)))

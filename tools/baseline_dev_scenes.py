@@ -45,7 +45,7 @@ def main(argv=None) -> int:
         scenes, preds = [], []
         for f in sorted(folder.glob("*.npz")):
             scene = read_scene(f)
-            cfg = DBSCANConfig.for_category(scene["categories"][0])
+            cfg = DBSCANConfig.for_category(scene["categories"][0], scene["setup"])
             t0 = time.perf_counter()
             res = dbscan_segment(scene["points"], category=scene["categories"][0], config=cfg)
             times.append(time.perf_counter() - t0)
