@@ -317,6 +317,7 @@ def _add_make_scenes(subparsers) -> None:
 
 
 def _cmd_make_scenes(args) -> int:
+    import importlib.util
     import os
 
     from .scenes.generate import make_scenes
@@ -327,6 +328,8 @@ def _cmd_make_scenes(args) -> int:
         raise ValueError(f"--seed must be >= 0; got {args.seed}")
     if args.meshes is not None and not os.path.isdir(args.meshes):
         raise FileNotFoundError(f"--meshes folder {args.meshes} does not exist")
+    if not args.no_preview and importlib.util.find_spec("matplotlib") is None:
+        raise ValueError("the preview PNGs need matplotlib (pip install matplotlib); or pass --no-preview")
     done = make_scenes(args.category, args.setup, args.n, args.out, seed=args.seed, meshes=args.meshes,
                        preview=not args.no_preview, progress=not args.quiet, n_objects=args.objects,
                        width=args.width, height=args.height)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -21,11 +22,13 @@ def _run(*args):
 
 def test_make_scenes_baseline_eval(tmp_path):
     scenes, preds = tmp_path / "scenes", tmp_path / "preds"
+    preview = importlib.util.find_spec("matplotlib") is not None
     res = _run("make-scenes", "--category", "mug", "--setup", "z", "--n", "2", "--out", scenes / "mug_z",
-               "--seed", "3", "--objects", "3", "--width", "320", "--height", "240", "--quiet")
+               "--seed", "3", "--objects", "3", "--width", "320", "--height", "240", "--quiet",
+               *([] if preview else ["--no-preview"]))
     assert res.returncode == 0, res.stderr
-    assert sorted(p.name for p in (scenes / "mug_z").iterdir()) == ["scene_000.npz", "scene_000.png",
-                                                                     "scene_001.npz", "scene_001.png"]
+    expected = ["scene_000.npz", "scene_001.npz"] + (["scene_000.png", "scene_001.png"] if preview else [])
+    assert sorted(p.name for p in (scenes / "mug_z").iterdir()) == sorted(expected)
     res = _run("baseline", scenes, "--out", preds, "--quiet")
     assert res.returncode == 0, res.stderr
     assert (preds / "mug_z" / "scene_001.result.npz").is_file()
