@@ -164,6 +164,9 @@ def _add_train(subparsers) -> None:
     p.add_argument("--iterations", type=int, metavar="N",
                    help="iterations (default: the authors' 80000, chairs 800000); the lr milestones scale with it")
     p.add_argument("--batch", type=int, default=32, metavar="B", help="shapes per iteration (default: 32, as the authors)")
+    p.add_argument("--recipe", choices=("cpu", "authors"), default="cpu",
+                   help="'cpu' (default): the authors' recipe plus a calibrated initialisation that lets a "
+                        "short CPU run learn (see efem_np.train.loop.CPU_RECIPE); 'authors': exactly theirs")
     p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default: 1e-4, as the authors)")
     p.add_argument("--width-scale", type=float, default=1.0, metavar="S",
                    help="narrow the network: encoder widths and c_dim x S, decoder max(128, 256 S) (default: 1.0)")
@@ -213,7 +216,7 @@ def _cmd_train(args) -> int:
             raise FileNotFoundError(f"{flag} {path} does not exist")
     work = Path(args.work_dir) if args.work_dir else out.with_name(out.stem + ".train")
     cfg = TrainConfig.for_category(args.category, iterations=args.iterations, width_scale=args.width_scale,
-                                   batch_size=args.batch, lr=args.lr, seed=args.seed,
+                                   recipe=args.recipe, batch_size=args.batch, lr=args.lr, seed=args.seed,
                                    codebook=not args.no_codebook)
     result = train(args.cache, args.val_cache, work, cfg, resume=args.resume, progress=not args.quiet,
                    time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit,

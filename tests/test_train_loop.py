@@ -524,3 +524,68 @@ def test_cli_train_end_to_end_on_a_shape_cache(tmp_path, capsys):
     assert card["data"]["train"]["settings"]["seed"] == 1
     assert weights.config.feat_dims == (8, 8, 16, 16, 32, 64, 128)
     assert list(load_codebook(weights)["names"]) == ["mug/ball", "mug/box"]
+
+
+# -- the CPU recipe's initialisation -------------------------------------------------------------------
+def test_cpu_recipe_fields_and_validation():
+    cfg = TrainConfig.for_category("mug", recipe="cpu", iterations=100)
+    assert cfg.network.center_pred_scale and cfg.init_scale == 1.0 and cfg.normalize_decoder_inputs
+    assert cfg.zero_center_head and cfg.w_scale == 0.01
+    authors = TrainConfig.for_category("mug", iterations=100)
+    assert authors.init_scale is None and not authors.normalize_decoder_inputs and not authors.zero_center_head
+    assert not authors.network.center_pred_scale and authors.w_scale == 0.001
+    with pytest.raises(ValueError, match="recipe"):
+        TrainConfig.for_category("mug", recipe="gpu")
+    with pytest.raises(ValueError, match="init_scale"):
+        TrainConfig.for_category("mug", init_scale=0.0)
+
+
+def _initial_model(cfg, train_cache, tmp_path):
+    """The model as `train` leaves it before its first step (0 iterations, exported)."""
+    res = train(train_cache, None, tmp_path, cfg.replace(iterations=0), progress=False, threads=1)
+    return load_weights(res.weights_path), load_checkpoint(res.checkpoint_path)
+
+
+def test_calibrated_initialisation(caches, tmp_path):
+    from efem_np.train.loop import _normalize_decoder_inputs
+
+    train_cache, _ = caches
+    cfg = tiny_cfg(recipe="cpu", codebook=False)
+    weights, ckpt = _initial_model(cfg, train_cache, tmp_path / "cal")
+    factor = weights.config.scale_factor
+    assert ckpt["scale_factor"] == factor and factor != cfg.network.scale_factor
+    model = ShapePriorNet.from_numpy(weights.params, weights.config)
+    shapes = train_cache.items
+    batch = _batch(shapes, [s["surface"] for s in shapes], _ShapeStream(len(shapes), cfg.batch_size, cfg.seed), cfg, 0)
+    with torch.no_grad():
+        z_so3, z_inv, scale, center = model.encode(batch[0])
+    # the median initial scale is the target, and the centre offset starts at exactly zero
+    assert float(scale.median()) == pytest.approx(1.0, rel=1e-4)
+    centroid = batch[0].mean(dim=1)
+    assert torch.allclose(center, centroid.to(center.dtype), atol=1e-6)
+    # each input group's fc_in columns are divided by that group's RMS over the first batch
+    torch.manual_seed(cfg.seed)
+    plain = ShapePriorNet(weights.config)
+    w_before = plain.decoder.fc_in.weight.detach().clone()
+    rms = _normalize_decoder_inputs(plain, batch)
+    c = weights.config.c_dim
+    for cols, key in ((slice(0, c), "inner"), (slice(c, c + 1), "length"), (slice(c + 1, 2 * c + 1), "z_inv")):
+        assert 0 < rms[key] < 10
+        np.testing.assert_allclose(plain.decoder.fc_in.weight[:, cols].detach().numpy(),
+                                   w_before[:, cols].numpy() / rms[key], rtol=1e-6)
+    # the authors' recipe leaves the factor alone
+    weights_a, _ = _initial_model(tiny_cfg(codebook=False), train_cache, tmp_path / "authors")
+    assert weights_a.config.scale_factor == cfg.network.scale_factor
+
+
+def test_cpu_recipe_resume_keeps_the_calibrated_factor(caches, tmp_path):
+    train_cache, val_cache = caches
+    cfg = tiny_cfg(recipe="cpu", iterations=4, codebook=False)
+    whole = train(train_cache, val_cache, tmp_path / "whole", cfg, progress=False, threads=1)
+    train(train_cache, val_cache, tmp_path / "part", cfg.replace(iterations=2), progress=False, threads=1)
+    rest = train(train_cache, val_cache, tmp_path / "part", cfg, progress=False, threads=1)
+    a, b = load_checkpoint(whole.checkpoint_path), load_checkpoint(rest.checkpoint_path)
+    assert a["scale_factor"] == b["scale_factor"]
+    for k, v in a["model"].items():
+        assert torch.equal(v, b["model"][k]), k
+    assert load_weights(rest.weights_path).config.scale_factor == a["scale_factor"]

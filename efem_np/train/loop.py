@@ -58,7 +58,7 @@ from ._cache import cache_names, cache_source, load_shapes, open_cache, shape_cl
 from .augment import AugmentConfig, make_sample
 from .model import ShapePriorNet, sdf_loss_terms
 
-__all__ = ["TrainConfig", "TrainResult", "train", "network_for", "load_checkpoint", "CHECKPOINT_NAME",
+__all__ = ["CPU_RECIPE", "TrainConfig", "TrainResult", "train", "network_for", "load_checkpoint", "CHECKPOINT_NAME",
            "LOG_NAME"]
 
 CHECKPOINT_NAME = "checkpoint.pt"
@@ -73,6 +73,10 @@ _SCHEDULES = {
     "chair": (800_000, (300_000, 400_000, 500_000), 2000, 10_000),
 }
 _CATEGORY_NAMES = {"mug": ["mug"], "kitchen": ["bottle", "bowl", "can", "mug"], "chair": ["chair"]}
+
+#: What ``TrainConfig.for_category(..., recipe="cpu")`` changes beyond the authors' recipe (and
+#: ``network.center_pred_scale = True``); the reasons are in TrainConfig's docstring.
+CPU_RECIPE = {"init_scale": 1.0, "normalize_decoder_inputs": True, "zero_center_head": True, "w_scale": 0.01}
 
 # TrainConfig fields that may change when resuming (they do not change what an iteration computes).
 _RESUMABLE = {"iterations", "val_every", "val_points", "val_max_shapes", "checkpoint_every", "log_every",
@@ -139,6 +143,27 @@ class TrainConfig:
         exported weight file.
     codebook_points : int, optional
         Points stored per codebook shape (default 5000; chairs 30000).
+    init_scale : float, optional
+        At a fresh start, multiply ``network.scale_factor`` so that the median predicted scale of
+        the first training batch equals this (the factor found is kept in the checkpoint and in
+        the exported weight file). None keeps the given factor, as the authors do (64000). Why:
+        with these shapes and this initialisation the authors' factor gives an initial scale of
+        about 0.05, so the decoder first sees queries magnified ~20×, and the 0.001-weighted
+        scale loss takes thousands of iterations to undo that (measured in weights/TRAINING.md).
+    normalize_decoder_inputs : bool
+        At a fresh start, divide the decoder's ``fc_in`` columns of each input group (the c inner
+        products ``<z_so3_c, q>``, ``‖q‖``, the c invariants ``z_inv``) by the group's RMS over the
+        first training batch, so the first layer starts on unit-size inputs. Why: ``z_so3`` has unit
+        norm over all c channels, so an inner product is ~‖q‖/√c (~0.02) and ``z_inv`` ~1/c; with
+        the default init the decoder starts almost blind to the query's direction and to the shape,
+        and Adam, moving each weight by ~lr per step, needs tens of thousands of steps to grow
+        those weights to the size that makes them matter. Only the initial weights change: the
+        network computes the same function family, and the NumPy decoder needs no change.
+    zero_center_head : bool
+        Zero the last linear maps of the centre head (``fc_center.lin1`` and its shortcut), so the
+        predicted offset starts at exactly 0 instead of a random vector; with
+        ``network.center_pred_scale`` and a calibrated scale factor the offset can then learn at
+        the size of the objects.
     categories : tuple of str, optional
         Names written into the weight file (default by category).
     up_axis : {'x', 'y', 'z'}
@@ -173,6 +198,9 @@ class TrainConfig:
     balanced_classes: bool = True
     codebook: bool = True
     codebook_points: int | None = None
+    init_scale: float | None = None
+    normalize_decoder_inputs: bool = False
+    zero_center_head: bool = False
     categories: tuple | None = None
     up_axis: str = "z"
 
@@ -211,22 +239,35 @@ class TrainConfig:
         for name in ("loss_clip", "grad_clip", "loss_threshold"):
             if not float(getattr(self, name)) > 0:
                 bad(f"`{name}` must be > 0, got {getattr(self, name)}")
+        if self.init_scale is not None and not self.init_scale > 0:
+            bad(f"`init_scale` must be > 0 or None, got {self.init_scale}")
         if self.up_axis not in ("x", "y", "z"):
             bad(f"`up_axis` must be 'x', 'y' or 'z', got {self.up_axis!r}")
 
     # -- presets and (de)serialisation ------------------------------------------------------------
     @classmethod
     def for_category(cls, category: str, *, iterations: int | None = None, width_scale: float = 1.0,
-                     **overrides) -> "TrainConfig":
+                     recipe: str = "authors", **overrides) -> "TrainConfig":
         """The authors' run for `category`; `iterations` rescales the lr milestones proportionally.
 
         `width_scale` narrows the network (`network_for`); other keywords set any field.
+        ``recipe="cpu"`` adds what makes a short CPU run learn (`CPU_RECIPE`): a calibrated
+        scale factor, unit-size decoder inputs at initialisation, a centre head that starts at
+        zero and predicts at object size (``network.center_pred_scale``), and a scale-loss
+        weight of 0.01 instead of 0.001 so the predicted scale, which sets the decoder's frame,
+        does not drift while the encoder is young.
         """
         if category not in _SCHEDULES:
             raise ValueError(f"The parameter `category` must be one of {', '.join(map(repr, _SCHEDULES))}; "
                              f"got {category!r}")
+        if recipe not in ("authors", "cpu"):
+            raise ValueError(f"The parameter `recipe` must be 'authors' or 'cpu'; got {recipe!r}")
         total, milestones, val_every, ckpt_every = _SCHEDULES[category]
-        fields = dict(category=category, network=overrides.pop("network", None) or network_for(category, width_scale),
+        network = overrides.pop("network", None) or network_for(category, width_scale)
+        if recipe == "cpu":
+            network = network.replace(center_pred_scale=True)
+            overrides = {**CPU_RECIPE, **overrides}
+        fields = dict(category=category, network=network,
                       iterations=total, lr_milestones=milestones, val_every=val_every, checkpoint_every=ckpt_every)
         if iterations is not None:
             iterations = int(iterations)
@@ -513,10 +554,14 @@ def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_lim
 
     torch.manual_seed(cfg.seed)
     model = ShapePriorNet(cfg.network)
+    if cfg.zero_center_head:
+        _zero_center_head(model)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     state = {"iteration": 0, "best_iou": None, "best_iteration": None, "best_model": None, "last_iou": None,
              "elapsed_s": 0.0, "history": [], "val_history": [], "skipped": 0, "window": [],
-             "val_s": 0.0, "checkpoint_s": 0.0}
+             "val_s": 0.0, "checkpoint_s": 0.0, "scale_factor": float(cfg.network.scale_factor)}
+    classes = shape_classes(cache_names(train_cache)) if cfg.balanced_classes else None
+    stream = _ShapeStream(len(shapes), cfg.batch_size, cfg.seed, classes)
     if resume and ckpt_path.exists():
         ckpt = load_checkpoint(ckpt_path)
         bad = _incompatible(ckpt["train_config"], cfg)
@@ -526,6 +571,7 @@ def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_lim
         if ckpt["iteration"] > cfg.iterations:
             raise ValueError(f"checkpoint {ckpt_path} is at iteration {ckpt['iteration']}, beyond the "
                              f"{cfg.iterations} iterations asked for")
+        model = _with_scale_factor(model, float(ckpt.get("scale_factor", cfg.network.scale_factor)))
         model.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
         torch.set_rng_state(ckpt["torch_rng"])
@@ -533,11 +579,20 @@ def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_lim
             if k in ckpt:
                 state[k] = ckpt[k]
         _log(log_path, {"event": "resume", "iteration": state["iteration"]})
-    elif log_path.exists():
-        log_path.unlink()
+    else:
+        if log_path.exists():
+            log_path.unlink()
+        if cfg.init_scale is not None:
+            model = _calibrate_scale(model, _batch(shapes, surfaces, stream, cfg, 0), cfg.init_scale)
+            optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+            state["scale_factor"] = float(model.cfg.scale_factor)
+            _log(log_path, {"event": "calibrate", "scale_factor": state["scale_factor"],
+                            "from": float(cfg.network.scale_factor), "target_scale": float(cfg.init_scale)})
+        if cfg.normalize_decoder_inputs:
+            rms = _normalize_decoder_inputs(model, _batch(shapes, surfaces, stream, cfg, 0))
+            optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+            _log(log_path, {"event": "decoder_input_rms", **rms})
     model.train()
-    classes = shape_classes(cache_names(train_cache)) if cfg.balanced_classes else None
-    stream = _ShapeStream(len(shapes), cfg.batch_size, cfg.seed, classes)
     enc_params, dec_params = list(model.encoder.parameters()), list(model.decoder.parameters())
 
     def checkpoint():
@@ -651,6 +706,67 @@ def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_lim
                        history=list(state["history"]), val_history=[tuple(v) for v in state["val_history"]])
 
 
+def _zero_center_head(model: ShapePriorNet) -> None:
+    head = model.encoder.fc_center
+    with torch.no_grad():
+        head.lin1.weight.zero_()
+        if head.shortcut is not None:
+            head.shortcut.weight.zero_()
+
+
+def _with_scale_factor(model: ShapePriorNet, factor: float) -> ShapePriorNet:
+    """`model` with ``cfg.scale_factor = factor`` (the parameters are shared, not copied)."""
+    if factor == model.cfg.scale_factor:
+        return model
+    cfg = model.cfg.replace(scale_factor=factor)
+    model.cfg = cfg
+    model.encoder.cfg = cfg
+    return model
+
+
+@torch.no_grad()
+def _calibrate_scale(model: ShapePriorNet, batch, target: float) -> ShapePriorNet:
+    """Rescale ``scale_factor`` so that the median scale predicted for `batch` equals `target`.
+
+    The scale is linear in the factor, and the factor reaches nothing else except the centre
+    offset when ``center_pred_scale`` is on, so one forward pass is enough.
+    """
+    points = batch[0]
+    was_training = model.training
+    model.eval()
+    try:
+        scale = model.encode(points)[2]
+    finally:
+        model.train(was_training)
+    median = float(scale.median())
+    if not (math.isfinite(median) and median > 0):
+        raise ValueError(f"cannot calibrate the scale factor: the initial network predicts a median scale of {median}")
+    return _with_scale_factor(model, float(model.cfg.scale_factor) * target / median)
+
+
+@torch.no_grad()
+def _normalize_decoder_inputs(model: ShapePriorNet, batch) -> dict:
+    """Divide ``fc_in``'s columns of each decoder input group by that group's RMS over `batch`."""
+    points, queries = batch[0], batch[1]
+    was_training = model.training
+    model.eval()
+    try:
+        z_so3, z_inv, scale, center = model.encode(points)
+    finally:
+        model.train(was_training)
+    q = (queries - center[:, None, :]) / scale[:, None, None]
+    groups = {"inner": torch.einsum("bcx,bmx->bmc", z_so3, q), "length": torch.linalg.vector_norm(q, dim=-1),
+              "z_inv": z_inv}
+    rms = {k: float(v.square().mean().sqrt()) for k, v in groups.items()}
+    c = z_so3.shape[1]
+    w = model.decoder.fc_in.weight
+    for cols, key in ((slice(0, c), "inner"), (slice(c, c + 1), "length"), (slice(c + 1, 2 * c + 1), "z_inv")):
+        if not (math.isfinite(rms[key]) and rms[key] > 0):
+            raise ValueError(f"cannot normalise the decoder inputs: the RMS of `{key}` is {rms[key]}")
+        w[:, cols] /= rms[key]
+    return rms
+
+
 def _log(path: pathlib.Path, line: dict) -> None:
     with open(path, "a", encoding="utf-8") as f:
         f.write(json.dumps(line, allow_nan=True) + "\n")
@@ -664,7 +780,7 @@ def _export(model, state, cfg: TrainConfig, weights_path, train_cache, cache_dir
     chosen = "best" if state["best_model"] is not None else "final"
     out_model = model
     if state["best_model"] is not None:
-        out_model = ShapePriorNet(cfg.network)
+        out_model = ShapePriorNet(model.cfg)
         out_model.load_state_dict(state["best_model"])
     out_model.eval()
     extra = None
@@ -696,7 +812,7 @@ def _export(model, state, cfg: TrainConfig, weights_path, train_cache, cache_dir
                     "curve": [[int(i), float(v)] for i, v in state["val_history"]][-50:]},
         "loss_curve": _loss_curve(state["history"]),
         "skipped_steps": state["skipped"],
-        "network": cfg.network.to_dict(),
+        "network": model.cfg.to_dict(),
         "train_config": {k: v for k, v in cfg.to_dict().items() if k != "network"},
         "codebook": codebook_meta,
     }
