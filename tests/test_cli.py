@@ -126,3 +126,14 @@ def test_info_lists_priors_and_reports_a_broken_file(monkeypatch, tmp_path, caps
     assert "mug: categories mug, up axis z" in out
     assert "iterations=20000" in out and "time_h=3.142" in out
     assert "chamfer_l1=0.01235" in out and "iou=0.81" in out
+
+
+def test_closed_stdout_is_not_a_traceback():
+    """`efem-np info | head` where the reader is gone before the first write: a quiet stop."""
+    proc = subprocess.Popen([sys.executable, "-m", "efem_np", "info"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    proc.stdout.close()  # no reader left: the first write raises BrokenPipeError in the child
+    with proc.stderr:
+        err = proc.stderr.read()
+    assert proc.wait(timeout=120) == 0, err
+    assert "Traceback" not in err and "BrokenPipe" not in err, err
