@@ -267,7 +267,7 @@ def _collect(items, what: str, results: bool) -> dict:
     Result files may sit beside their scenes (``scene_000.npz``, ``scene_000.result.npz``): a
     ground-truth folder skips files with a result ending, a prediction folder prefers them.
     """
-    out, tailed = {}, set()
+    out, tailed, origin = {}, set(), {}
     for item in items:
         p = pathlib.Path(os.fspath(item))
         if p.is_dir():
@@ -283,6 +283,11 @@ def _collect(items, what: str, results: bool) -> dict:
             key, is_result = _key(rel)
             if p.is_dir() and is_result and not results:
                 continue
+            if origin.setdefault(key, p) != p:
+                # two folders (or files) with the same inner path: silently keeping one would
+                # score the wrong scenes, e.g. --gt mug_z mug_pile both holding scene_000.npz
+                raise ValueError(f"{what} {str(origin[key])!r} and {str(p)!r} both hold {key!r}; pass their common "
+                                 f"parent folder instead, so files pair by their path inside it")
             if key not in out or (results and is_result and key not in tailed):
                 out[key] = f
                 if is_result:

@@ -197,3 +197,11 @@ def test_missing_prediction_is_an_error(tmp_path):
     (tmp_path / "pred" / "scene_001.result.npz").unlink()
     with pytest.raises(FileNotFoundError, match="no prediction for 1 of 2"):
         pair_files(tmp_path / "gt", tmp_path / "pred")
+
+
+def test_two_folders_with_the_same_inner_names_are_refused(tmp_path):
+    for sub in ("a", "b"):
+        (tmp_path / sub).mkdir()
+        np.savez(tmp_path / sub / "scene_000.npz", points=np.zeros((1, 3)))
+    with pytest.raises(ValueError, match="both hold 'scene_000'"):
+        pair_files([tmp_path / "a", tmp_path / "b"], [tmp_path / "a", tmp_path / "b"])
