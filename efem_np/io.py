@@ -65,7 +65,7 @@ def atomic_write(path, mode: str = "wb"):
 __all__ += ["read_scene", "write_scene", "read_points", "POINT_CLOUD_SUFFIXES"]
 
 POINT_CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts", ".npy", ".npz")
-"""File types `read_points` reads (a .npz is read as a scene file)."""
+"""File types `read_points` reads (from a .npz, its `points` and optional `normals`)."""
 
 _SCENE_OPTIONAL = ("object_names", "object_poses", "object_scales")
 
@@ -201,7 +201,7 @@ def read_points(path):
 
     Returns
     -------
-    points : (N, 3) float32
+    points : (N, 3) float32, or as stored in a .npz (checked by the caller)
     normals : (N, 3) float32 or None
     """
     import numpy as np
@@ -212,10 +212,19 @@ def read_points(path):
     ext = p.suffix.lower()
     if ext not in POINT_CLOUD_SUFFIXES:
         raise ValueError(f"point cloud file {str(p)!r} has an unsupported extension {ext!r}; "
-                         f"supported: {', '.join(POINT_CLOUD_SUFFIXES)}")
+                         f"supported suffixes: {', '.join(POINT_CLOUD_SUFFIXES)}")
     if ext == ".npz":
-        scene = read_scene(p)
-        return scene["points"], scene.get("normals")
+        # Only the cloud is needed here, so a .npz needs `points` (and optional `normals`), not the
+        # whole scene contract: `segment` reads clouds with no ground truth, and non-finite rows,
+        # which it drops with a warning.
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                if "points" not in z.files:
+                    raise ValueError(f"scene file {str(p)!r} has no `points` array (it holds {z.files})")
+                pts, normals = z["points"], (z["normals"] if "normals" in z.files else None)
+        except (OSError, EOFError) as exc:
+            raise ValueError(f"scene file {str(p)!r} is not a readable .npz: {exc}") from exc
+        return pts, normals
     if ext == ".npy":
         try:
             a = np.load(p, allow_pickle=False)

@@ -42,7 +42,6 @@ __all__ = ["Segmentation", "segment"]
 log = logging.getLogger(__name__)
 
 _UP = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
-_FILE_SUFFIXES = (".npz", ".npy", ".ply", ".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts")
 
 
 class Segmentation:
@@ -167,35 +166,6 @@ _TAB20 = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 10
 
 # -- inputs ------------------------------------------------------------------------------------------
 
-def _read_input(path: Path):
-    """(points, normals or None) of a scene or point-cloud file (non-finite rows kept)."""
-    if not path.is_file():
-        raise FileNotFoundError(f"point cloud file {str(path)!r} does not exist")
-    ext = path.suffix.lower()
-    if ext not in _FILE_SUFFIXES:
-        raise ValueError(f"The parameter `points` must be an array, a point cloud or a file with one of the "
-                         f"suffixes {', '.join(_FILE_SUFFIXES)}; got {str(path)!r}")
-    if ext == ".npz":
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                if "points" not in z.files:
-                    raise ValueError(f"scene file {str(path)!r} has no `points` array (it holds {z.files})")
-                return z["points"], (z["normals"] if "normals" in z.files else None)
-        except (OSError, EOFError) as exc:
-            raise ValueError(f"scene file {str(path)!r} is not a readable .npz: {exc}") from exc
-    if ext == ".npy":
-        try:
-            return np.load(path, allow_pickle=False), None
-        except (OSError, ValueError, EOFError) as exc:
-            raise ValueError(f"point cloud file {str(path)!r} is not a readable .npy: {exc}") from exc
-    import open3d as o3d
-
-    pcd = o3d.io.read_point_cloud(str(path))
-    if len(pcd.points) == 0:
-        raise ValueError(f"point cloud file {str(path)!r} holds no points (unreadable or empty)")
-    return np.asarray(pcd.points), (np.asarray(pcd.normals) if pcd.has_normals() else None)
-
-
 def estimate_normals(points: np.ndarray, up, *, max_nn: int = 30, radius_factor: float = 5.0) -> np.ndarray:
     """Open3D normals oriented towards a viewpoint far above the centroid (see the module docstring)."""
     import open3d as o3d
@@ -318,7 +288,9 @@ def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress
     configs = _configs(preset, prior_objs, names)
 
     if isinstance(points, (str, os.PathLike)):
-        file_points, file_normals = _read_input(Path(os.fspath(points)))
+        from .io import read_points
+
+        file_points, file_normals = read_points(points)
         if normals is None:
             normals = file_normals
         points = file_points
