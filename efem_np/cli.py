@@ -176,6 +176,9 @@ def _add_train(subparsers) -> None:
     p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
                    help="continue from the work folder's checkpoint if there is one (default: yes)")
     p.add_argument("--seed", type=int, default=12345, metavar="S", help="initialisation and data seed (default: 12345)")
+    p.add_argument("--init-from", metavar="CHECKPOINT.pt",
+                   help="start from the matching parameters of another run's checkpoint (e.g. the mug "
+                        "prior's, to train kitchen or chair faster); ignored when resuming")
     p.add_argument("--threads", type=int, metavar="T", help="CPU threads (default: all cores)")
     p.add_argument("--no-codebook", action="store_true", help="do not build the codebook into the weight file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -212,7 +215,7 @@ def _cmd_train(args) -> int:
         raise ValueError(f"--out must be a .npz file; got {args.out!r}")
     if not out.parent.is_dir():
         raise FileNotFoundError(f"--out folder {out.parent} does not exist")
-    for flag, path in (("--cache", args.cache), ("--val-cache", args.val_cache)):
+    for flag, path in (("--cache", args.cache), ("--val-cache", args.val_cache), ("--init-from", args.init_from)):
         if path is not None and not os.path.exists(path):
             raise FileNotFoundError(f"{flag} {path} does not exist")
     work = Path(args.work_dir) if args.work_dir else out.with_name(out.stem + ".train")
@@ -221,7 +224,7 @@ def _cmd_train(args) -> int:
                                    codebook=not args.no_codebook)
     result = train(args.cache, args.val_cache, work, cfg, resume=args.resume, progress=not args.quiet,
                    time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit,
-                   weights_path=out, threads=args.threads)
+                   weights_path=out, threads=args.threads, init_from=args.init_from)
     iou = "n/a" if result.best_iou is None else f"{result.best_iou:.4f} (iteration {result.best_iteration})"
     print(f"wrote {result.weights_path}: {result.iterations}/{cfg.iterations} iterations, best IoU {iou}, "
           f"{result.wall_time_s / 60:.1f} min; log {result.log_path}")

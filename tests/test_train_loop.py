@@ -589,3 +589,32 @@ def test_cpu_recipe_resume_keeps_the_calibrated_factor(caches, tmp_path):
     for k, v in a["model"].items():
         assert torch.equal(v, b["model"][k]), k
     assert load_weights(rest.weights_path).config.scale_factor == a["scale_factor"]
+
+
+def test_init_from_copies_matching_parameters_and_the_scale_factor(caches, tmp_path):
+    train_cache, val_cache = caches
+    donor = train(train_cache, None, tmp_path / "donor", tiny_cfg(recipe="cpu", iterations=2, codebook=False),
+                  progress=False, threads=1)
+    donor_ckpt = load_checkpoint(donor.checkpoint_path)
+    # a network with attention layers the donor lacks: those start fresh, the rest is copied
+    net = TINY.replace(atten_start_layer=2, center_pred_scale=True)
+    cfg = tiny_cfg(recipe="cpu", network=net, iterations=0, codebook=False)
+    run = train(train_cache, val_cache, tmp_path / "warm", cfg, progress=False, threads=1,
+                init_from=donor.checkpoint_path)
+    ckpt = load_checkpoint(run.checkpoint_path)
+    info = ckpt["init_from"]
+    assert info["iteration"] == 2 and info["copied"] > 0 and info["fresh"] > 0
+    assert ckpt["scale_factor"] == donor_ckpt["scale_factor"]
+    shared = [k for k, v in ckpt["model"].items()
+              if k in donor_ckpt["model"] and donor_ckpt["model"][k].shape == v.shape]
+    assert len(shared) == info["copied"]
+    for k in shared:
+        assert torch.equal(ckpt["model"][k], donor_ckpt["model"][k]), k
+    assert any(k.startswith("encoder.Q_list.") for k in info["fresh_names"])  # attention queries
+    assert load_weights(run.weights_path).training_card["init_from"]["copied"] == info["copied"]
+    # nothing in common is an error that names the argument
+    from efem_np.train.loop import _warm_start
+    renamed = dict(donor_ckpt, model={"other." + k: v for k, v in donor_ckpt["model"].items()})
+    torch.save(renamed, tmp_path / "renamed.pt")
+    with pytest.raises(ValueError, match="init_from"):
+        _warm_start(ShapePriorNet(TINY), tmp_path / "renamed.pt")

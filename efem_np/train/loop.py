@@ -477,7 +477,7 @@ def _machine() -> dict:
 # -- the loop -----------------------------------------------------------------------------------------
 def train(cache_dir, val_cache_dir, out_dir, cfg: TrainConfig, *, resume: bool = True, progress: bool = True,
           time_limit_s: float | None = None, weights_path=None, export: bool = True,
-          threads: int | None = None) -> TrainResult:
+          threads: int | None = None, init_from=None) -> TrainResult:
     """Train a prior; checkpoint, resume, validate, and export it with its codebook.
 
     Parameters
@@ -508,6 +508,13 @@ def train(cache_dir, val_cache_dir, out_dir, cfg: TrainConfig, *, resume: bool =
         torch intra-op threads and threads of the edge-convolution kernels (default
         ``os.cpu_count()``). The previous torch setting is restored on return. Small networks on
         a busy machine train several times faster with 1.
+    init_from : path, optional
+        A fresh start (not a resume) takes its initial parameters from this training checkpoint,
+        typically another category's prior: every parameter whose name and shape match is
+        copied, the rest keep their fresh initialisation, and the checkpoint's scale factor is
+        used instead of a new calibration. The optimiser starts afresh. A CPU budget goes much
+        further this way, because the encoder's equivariant frame, the slowest thing to learn,
+        carries over between categories. Recorded in the checkpoint and the training card.
 
     Returns
     -------
@@ -523,12 +530,14 @@ def train(cache_dir, val_cache_dir, out_dir, cfg: TrainConfig, *, resume: bool =
     try:
         with _kernels.using_threads(n_threads):
             return _train(cache_dir, val_cache_dir, out_dir, cfg, resume=resume, progress=progress,
-                          time_limit_s=time_limit_s, weights_path=weights_path, export=export)
+                          time_limit_s=time_limit_s, weights_path=weights_path, export=export,
+                          init_from=init_from)
     finally:
         torch.set_num_threads(before)
 
 
-def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_limit_s, weights_path, export):
+def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_limit_s, weights_path, export,
+           init_from=None):
     from tqdm import tqdm
 
     t_call = time.monotonic()
@@ -559,7 +568,8 @@ def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_lim
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     state = {"iteration": 0, "best_iou": None, "best_iteration": None, "best_model": None, "last_iou": None,
              "elapsed_s": 0.0, "history": [], "val_history": [], "skipped": 0, "window": [],
-             "val_s": 0.0, "checkpoint_s": 0.0, "scale_factor": float(cfg.network.scale_factor)}
+             "val_s": 0.0, "checkpoint_s": 0.0, "scale_factor": float(cfg.network.scale_factor),
+             "init_from": None}
     classes = shape_classes(cache_names(train_cache)) if cfg.balanced_classes else None
     stream = _ShapeStream(len(shapes), cfg.batch_size, cfg.seed, classes)
     if resume and ckpt_path.exists():
@@ -579,6 +589,13 @@ def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_lim
             if k in ckpt:
                 state[k] = ckpt[k]
         _log(log_path, {"event": "resume", "iteration": state["iteration"]})
+    elif init_from is not None:
+        if log_path.exists():
+            log_path.unlink()
+        model, state["init_from"] = _warm_start(model, init_from)
+        optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+        state["scale_factor"] = float(model.cfg.scale_factor)
+        _log(log_path, {"event": "init_from", **state["init_from"]})
     else:
         if log_path.exists():
             log_path.unlink()
@@ -706,6 +723,24 @@ def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_lim
                        history=list(state["history"]), val_history=[tuple(v) for v in state["val_history"]])
 
 
+def _warm_start(model: ShapePriorNet, path) -> tuple:
+    """Copy into `model` every parameter of checkpoint `path` whose name and shape match."""
+    ckpt = load_checkpoint(path)
+    own = model.state_dict()
+    theirs = ckpt["model"]
+    matched = {k: v for k, v in theirs.items() if k in own and tuple(own[k].shape) == tuple(v.shape)}
+    if not matched:
+        raise ValueError(f"The parameter `init_from` ({path}) shares no parameter (name and shape) with this network")
+    own.update(matched)
+    model.load_state_dict(own)
+    model = _with_scale_factor(model, float(ckpt.get("scale_factor", model.cfg.scale_factor)))
+    fresh = sorted(k for k in own if k not in matched)
+    info = {"path": str(path), "category": ckpt["train_config"].get("category"),
+            "iteration": int(ckpt["iteration"]), "copied": len(matched), "fresh": len(fresh),
+            "fresh_names": fresh[:20], "scale_factor": float(model.cfg.scale_factor)}
+    return model, info
+
+
 def _zero_center_head(model: ShapePriorNet) -> None:
     head = model.encoder.fc_center
     with torch.no_grad():
@@ -815,6 +850,7 @@ def _export(model, state, cfg: TrainConfig, weights_path, train_cache, cache_dir
         "network": model.cfg.to_dict(),
         "train_config": {k: v for k, v in cfg.to_dict().items() if k != "network"},
         "codebook": codebook_meta,
+        "init_from": state.get("init_from"),
     }
     categories = list(cfg.categories) if cfg.categories else _CATEGORY_NAMES[cfg.category]
     return pathlib.Path(save_prior(out_model, weights_path, categories=categories, up_axis=cfg.up_axis,
