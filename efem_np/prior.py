@@ -35,16 +35,47 @@ def shipped_priors() -> list[str]:
 
 
 def load_prior(name_or_path="mug", *, dtype=np.float32, threads: int | None = None) -> "ShapePrior":
-    """Load a shipped prior by name ("mug", "chair", "kitchen") or any weight file by path."""
+    """Load a shipped prior by name ("mug", "chair", "kitchen") or any weight file by path.
+
+    A category name that only a shipped multi-category prior covers ("bowl", "bottle", "can")
+    loads that prior restricted to the category: ``load_prior("bowl")`` is the kitchen prior
+    with ``categories == ["bowl"]``, so a segmentation with it labels every instance "bowl".
+    """
     path = Path(os.fspath(name_or_path))
     if path.suffix != ".npz" and not path.exists():
         shipped = Path(shipped_weights_dir()) / f"{path.name}.npz"
         if not shipped.exists():
-            names = shipped_priors()
-            raise ValueError(f"The parameter `name_or_path` must be a shipped prior ({', '.join(names) or 'none are shipped yet'}) "
-                             f"or a path to a .npz weight file; got {os.fspath(name_or_path)!r}")
+            covering = _covering_prior(path.name)
+            if covering is not None:
+                return ShapePrior(load_weights(covering), dtype=dtype, threads=threads, category=path.name)
+            names = shipped_priors() + sorted(_shipped_categories())
+            raise ValueError(f"The parameter `name_or_path` must be a shipped prior or category "
+                             f"({', '.join(names) or 'none are shipped yet'}) or a path to a .npz weight file; "
+                             f"got {os.fspath(name_or_path)!r}")
         path = shipped
     return ShapePrior(load_weights(path), dtype=dtype, threads=threads)
+
+
+def _shipped_categories() -> dict:
+    """Category → weight file, for the categories of shipped multi-category priors."""
+    from .nn.weights import read_header
+
+    out = {}
+    for stem in shipped_priors():
+        f = Path(shipped_weights_dir()) / f"{stem}.npz"
+        try:
+            cats = list(read_header(f)["categories"])
+        except Exception:  # noqa: BLE001  a broken file is reported when it is loaded by name
+            continue
+        if len(cats) > 1:
+            for c in cats:
+                if c not in out and c not in shipped_priors():
+                    out[c] = f
+    return out
+
+
+def _covering_prior(category: str):
+    return _shipped_categories().get(category)
 
 
 class ShapePrior:
@@ -57,9 +88,18 @@ class ShapePrior:
     dtype : float32 (default) or float64
     threads : int, optional
         Threads for the network (default: the cores available).
+    category : str, optional
+        Restrict a multi-category prior to one of its categories (what `categories` reports and
+        what segmentation labels its instances).
     """
 
-    def __init__(self, weights: WeightFile, *, dtype=np.float32, threads: int | None = None):
+    def __init__(self, weights: WeightFile, *, dtype=np.float32, threads: int | None = None,
+                 category: str | None = None):
+        own = list(weights.header["categories"])
+        if category is not None and category not in own:
+            raise ValueError(f"The parameter `category` must be one of the prior's categories ({', '.join(own)}); "
+                             f"got {category!r}")
+        self._category = category
         self.weights = weights
         self.config = weights.config
         self.encoder = Encoder(weights.params, weights.config, dtype=dtype, threads=threads)
@@ -71,6 +111,8 @@ class ShapePrior:
 
     @property
     def categories(self) -> list:
+        if self._category is not None:
+            return [self._category]
         return list(self.weights.header["categories"])
 
     @property

@@ -57,7 +57,8 @@ class Segmentation:
     scores : (K,) float32
         Confidence C = S1 · min(S2, δ_C) / δ_C, decreasing.
     categories : (K,) str
-        The category of each instance (its prior's category).
+        The category of each instance: its prior's category; for a multi-category prior
+        (kitchen), the category of the training shape its pose was retrieved from.
     rotations : (K, 3, 3), translations : (K, 3), scales : (K,)
         Canonical → world similarity: ``x_world = scale · R · x_canonical + t``.
     bbox_extents : (K, 3)
@@ -219,6 +220,17 @@ def _load_priors(priors):
     return loaded, names
 
 
+def _instance_category(prior, name: str, matched: str) -> str:
+    """A single-category prior's name; for a multi-category prior (kitchen), the category of the
+    training shape that posed the instance (codebook names are ``<category>-<seed>``), else the
+    prior's name."""
+    cats = prior.categories
+    if len(cats) == 1:
+        return name
+    head = matched.rsplit("-", 1)[0] if "-" in matched else ""
+    return head if head in cats else name
+
+
 def _configs(preset, priors, names):
     """One SolverConfig per prior (see `segment`)."""
     from collections.abc import Mapping
@@ -336,7 +348,9 @@ def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress
     raw_points = np.full((n_input, 3), np.nan, dtype=np.float32)
     raw_points[kept_rows] = pts
     return Segmentation(labels=labels, masks=masks, scores=result.scores[rank],
-                        categories=[names[result.prior_index[i]] for i in rank],
+                        categories=[_instance_category(prior_objs[result.prior_index[i]], names[result.prior_index[i]],
+                                                       result.matched_shapes[i] if result.matched_shapes else "")
+                                    for i in rank],
                         rotations=result.rotations[rank], translations=result.translations[rank],
                         scales=result.scales[rank], bbox_extents=result.bbox_extents[rank],
                         stationarity=result.s1[rank], coverage=result.coverage[rank], points=raw_points,

@@ -111,3 +111,34 @@ def test_encode_single_and_batched(tmp_path):
     np.testing.assert_allclose(first.z_so3[0], both.z_so3[0], rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match="`points`"):
         prior.encode(np.zeros((10, 3)))
+
+
+def test_category_of_a_shipped_multi_category_prior_loads_it_restricted(tmp_path, monkeypatch):
+    import efem_np.prior as prior_module
+
+    p = random_parameters(SMALL, seed=0)
+    save_weights(tmp_path / "kitchen.npz", p, SMALL, categories=["bowl", "can", "mug"], up_axis="z")
+    save_weights(tmp_path / "mug.npz", p, SMALL, categories=["mug"], up_axis="z")
+    monkeypatch.setattr(prior_module, "shipped_weights_dir", lambda: tmp_path)
+    bowl = load_prior("bowl")
+    assert bowl.categories == ["bowl"] and bowl.name == "kitchen"
+    assert load_prior("kitchen").categories == ["bowl", "can", "mug"]
+    # a category with its own prior loads that prior, not the multi-category one
+    assert load_prior("mug").weights.path.name == "mug.npz"
+    with pytest.raises(ValueError, match="`name_or_path`.*bowl"):
+        load_prior("teapot")
+    with pytest.raises(ValueError, match="`category`"):
+        ShapePrior(load_weights(tmp_path / "kitchen.npz"), category="chair")
+
+
+def test_instance_category_of_a_multi_category_prior_comes_from_the_matched_shape(tmp_path):
+    from efem_np.segmentation import _instance_category
+
+    p = random_parameters(SMALL, seed=0)
+    kitchen = load_prior(save_weights(tmp_path / "kitchen.npz", p, SMALL, categories=["bowl", "can"], up_axis="z"))
+    assert _instance_category(kitchen, "kitchen", "bowl-0000012") == "bowl"
+    assert _instance_category(kitchen, "kitchen", "can-0000003") == "can"
+    assert _instance_category(kitchen, "kitchen", "") == "kitchen"
+    assert _instance_category(kitchen, "kitchen", "teapot-0000001") == "kitchen"
+    only_bowl = ShapePrior(kitchen.weights, category="bowl")
+    assert _instance_category(only_bowl, "bowl", "can-0000003") == "bowl"

@@ -211,7 +211,7 @@ def test_pose_from_codebook_recovers_a_similarity(tmp_path):
     world = s * shape @ r.T + t
     obs = lat.transformed(r, s, t)
     cfg = SolverConfig(retrieval_k=(1, 0, 0), icp_iterations=3)
-    rot, trans, scale, s_db, score = pose_one(world, np.asarray(obs.center[0], np.float64), obs.z_so3[0],
+    rot, trans, scale, s_db, score, _ = pose_one(world, np.asarray(obs.center[0], np.float64), obs.z_so3[0],
                                               obs.z_inv[0], float(obs.scale[0]), cb, cfg)
     angle = np.degrees(Rotation.from_matrix(rot @ r.T).magnitude())
     assert angle < 3 and abs(scale - s) < 1e-3 * s and score > 0.9

@@ -120,7 +120,10 @@ def prepare_codebook(codebook: dict) -> dict:
 
 def pose_one(samples: np.ndarray, center: np.ndarray, z_so3, z_inv, s_obs: float, codebook: dict,
              cfg: SolverConfig):
-    """Pose of one proposal from its mesh samples (world): (R, t, scale, s_db, db_score)."""
+    """Pose of one proposal from its mesh samples (world): (R, t, scale, s_db, db_score, j).
+
+    ``j`` is the codebook row that won, which also names the nearest training shape.
+    """
     pred = samples - center
     pred_centroid = pred.mean(axis=0)
     pred_c = pred - pred_centroid
@@ -153,7 +156,7 @@ def pose_one(samples: np.ndarray, center: np.ndarray, z_so3, z_inv, s_obs: float
         score = (np.count_nonzero(d_src < th) + np.count_nonzero(d_pred < th)) / (len(src) + len(pred_c))
         if best is None or score > best[4]:
             translation = center + pred_centroid - factor * rot @ db_centroid
-            best = (rot, translation, factor, s_db, score)
+            best = (rot, translation, factor, s_db, score, int(j))
     return best
 
 
@@ -162,13 +165,14 @@ def reject_pool(scene: Scene, prior, codebook: dict, pool: Pool, cfg: SolverConf
     """Meshes, poses and coverage of every proposal; returns (pool with ``extra``, keep mask).
 
     ``extra`` gains ``mesh`` (list of trimesh), ``rotation`` (K, 3, 3), ``translation`` (K, 3),
-    ``scale`` (K,), ``bbox_extents`` (K, 3), ``coverage`` (K,), ``db_score`` (K,).
+    ``scale`` (K,), ``bbox_extents`` (K, 3), ``coverage`` (K,), ``db_score`` (K,) and
+    ``codebook_index`` (K,), the winning codebook row (-1 where no mesh came out).
     """
     k = len(pool)
     up_index = _AXES.get(str(prior.up_axis).lower().lstrip("+"), 2)
     extra = {"mesh": [], "rotation": np.tile(np.eye(3), (k, 1, 1)), "translation": np.zeros((k, 3)),
              "scale": np.zeros(k), "bbox_extents": np.zeros((k, 3)), "coverage": np.zeros(k),
-             "db_score": np.zeros(k)}
+             "db_score": np.zeros(k), "codebook_index": np.full(k, -1, dtype=np.int64)}
     keep = np.zeros(k, dtype=bool)
     latent = pool.latent
     for i in range(k):
@@ -180,11 +184,11 @@ def reject_pool(scene: Scene, prior, codebook: dict, pool: Pool, cfg: SolverConf
         samples, face_normals = sample_surface(mesh.vertices, mesh.faces, cfg.n_store, rng)
         center = np.asarray(one.center[0], dtype=np.float64)
         s_obs = float(one.scale[0])
-        rot, translation, factor, s_db, db_score = pose_one(samples, center, one.z_so3[0], one.z_inv[0], s_obs,
+        rot, translation, factor, s_db, db_score, j_best = pose_one(samples, center, one.z_so3[0], one.z_inv[0], s_obs,
                                                             codebook, cfg)
         canon = (samples - center) @ rot                                 # canonical axes, metres
         extra["rotation"][i], extra["translation"][i], extra["scale"][i] = rot, translation, factor
-        extra["db_score"][i] = db_score
+        extra["db_score"][i], extra["codebook_index"][i] = db_score, j_best
         extra["bbox_extents"][i] = canon.max(axis=0) - canon.min(axis=0)
         nbr = pool.support.row(i)
         if len(nbr):

@@ -59,6 +59,9 @@ class SolverResult:
         Canonical → world similarity of each instance and its box (see `efem_np.solver.reject`).
     meshes : list of trimesh.Trimesh
         World-frame reconstructions.
+    matched_shapes : list of str
+        Name of the codebook (training) shape that posed each instance, "" if none; a prior of
+        several categories names its shapes ``<category>-<seed>``, which classifies the instance.
     latents : list of Latent
     timings : dict of str → seconds
         Time per stage.
@@ -75,6 +78,7 @@ class SolverResult:
     scales: np.ndarray = field(default_factory=lambda: np.zeros(0))
     bbox_extents: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     meshes: list = field(default_factory=list)
+    matched_shapes: list = field(default_factory=list)
     latents: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
     active_counts: list = field(default_factory=list)
@@ -227,7 +231,9 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
                                              translation=pool.extra["translation"][k],
                                              scale=pool.extra["scale"][k],
                                              bbox_extents=pool.extra["bbox_extents"][k],
-                                             mesh=pool.extra["mesh"][k], latent=pool.latent[k]))
+                                             mesh=pool.extra["mesh"][k], latent=pool.latent[k],
+                                             matched=_shape_name(codebooks[pool.prior_index],
+                                                                 pool.extra["codebook_index"][k])))
                         assigned[mask] = True
     finally:
         bar.close()
@@ -240,9 +246,15 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
     result.translations = np.array([a["translation"] for a in accepted], dtype=np.float64).reshape(-1, 3)
     result.bbox_extents = np.array([a["bbox_extents"] for a in accepted], dtype=np.float64).reshape(-1, 3)
     result.meshes = [a["mesh"] for a in accepted]
+    result.matched_shapes = [a["matched"] for a in accepted]
     result.latents = [a["latent"] for a in accepted]
     result.timings = dict(timer.seconds)
     return result
+
+
+def _shape_name(codebook: dict, j) -> str:
+    names = codebook.get("names")
+    return str(names[j]) if names is not None and 0 <= int(j) < len(names) else ""
 
 
 def _reject(scene, priors, codebooks, pools, configs, rng):
