@@ -169,6 +169,9 @@ def _add_train(subparsers) -> None:
                    help="'cpu' (default): the authors' recipe plus a calibrated initialisation that lets a "
                         "short CPU run learn (see efem_np.train.loop.CPU_RECIPE); 'authors': exactly theirs")
     p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default: 1e-4, as the authors)")
+    p.add_argument("--architecture", choices=("mug", "kitchen", "chair"), metavar="CATEGORY",
+                   help="use another category's network (e.g. 'mug' for chairs: no attention layers and "
+                        "N_O = 512, about 4x cheaper per iteration on a CPU; default: the category's own)")
     p.add_argument("--width-scale", type=float, default=1.0, metavar="S",
                    help="narrow the network: encoder widths and c_dim x S, decoder max(128, 256 S) (default: 1.0)")
     p.add_argument("--time-limit", type=float, metavar="MIN",
@@ -219,8 +222,13 @@ def _cmd_train(args) -> int:
         if path is not None and not os.path.exists(path):
             raise FileNotFoundError(f"{flag} {path} does not exist")
     work = Path(args.work_dir) if args.work_dir else out.with_name(out.stem + ".train")
+    from .train.loop import network_for
+
+    extra = {}
+    if args.architecture is not None:
+        extra["network"] = network_for(args.architecture, args.width_scale)
     cfg = TrainConfig.for_category(args.category, iterations=args.iterations, width_scale=args.width_scale,
-                                   recipe=args.recipe, batch_size=args.batch, lr=args.lr, seed=args.seed,
+                                   recipe=args.recipe, **extra, batch_size=args.batch, lr=args.lr, seed=args.seed,
                                    codebook=not args.no_codebook)
     result = train(args.cache, args.val_cache, work, cfg, resume=args.resume, progress=not args.quiet,
                    time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit,
