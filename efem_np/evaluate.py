@@ -31,8 +31,8 @@ import pathlib
 
 import numpy as np
 
-__all__ = ["IOU_THRESHOLDS", "MIN_REGION_SIZE", "average_precision", "evaluate", "evaluate_files",
-           "pair_files", "format_table"]
+__all__ = ["IOU_THRESHOLDS", "MIN_REGION_SIZE", "average_precision", "precision_recall", "evaluate",
+           "evaluate_files", "pair_files", "format_table"]
 
 IOU_THRESHOLDS = np.arange(0.5, 0.95, 0.05)
 """The nine thresholds AP averages over (0.50 ... 0.90, as ``np.arange(0.5, 0.95, 0.05)``)."""
@@ -41,8 +41,8 @@ MIN_REGION_SIZE = 100
 AGNOSTIC = "object"
 
 
-def average_precision(y_true, y_score, hard_false_negatives: int) -> float:
-    """ScanNet's precision-recall area.
+def precision_recall(y_true, y_score, hard_false_negatives: int):
+    """ScanNet's precision-recall points, the ones `average_precision` integrates.
 
     Parameters
     ----------
@@ -52,6 +52,14 @@ def average_precision(y_true, y_score, hard_false_negatives: int) -> float:
         Their confidences.
     hard_false_negatives : int
         Ground-truth instances no prediction matched.
+
+    Returns
+    -------
+    precision, recall : (P + 1,) float64
+        At each of the P distinct confidences, in increasing order (the detections are the
+        predictions at or above it), then the point (recall 0, precision 1) that ScanNet appends.
+    thresholds : (P + 1,) float64
+        The distinct confidences, increasing, then ``inf`` for the appended point.
     """
     y_true = np.asarray(y_true, np.float64)
     y_score = np.asarray(y_score, np.float64)
@@ -73,6 +81,28 @@ def average_precision(y_true, y_score, hard_false_negatives: int) -> float:
         precision[k] = tp / (tp + fp)
         recall[k] = tp / (tp + fn) if tp + fn > 0 else 0.0
     precision[-1], recall[-1] = 1.0, 0.0
+    thresholds = np.append(y_score_sorted[unique_idx], np.inf)
+    return precision, recall, thresholds
+
+
+def average_precision(y_true, y_score, hard_false_negatives: int) -> float:
+    """ScanNet's precision-recall area.
+
+    Parameters
+    ----------
+    y_true : (M,) bool or int
+        1 for a true positive, 0 for a false positive, one entry per matched or unmatched prediction.
+    y_score : (M,) float
+        Their confidences.
+    hard_false_negatives : int
+        Ground-truth instances no prediction matched.
+
+    Returns
+    -------
+    float
+        ``sum(p_i * (r_{i-1} - r_{i+1}) / 2)`` over the points of `precision_recall`.
+    """
+    precision, recall, _ = precision_recall(y_true, y_score, hard_false_negatives)
     r = np.concatenate([[recall[0]], recall, [0.0]])
     widths = np.convolve(r, [-0.5, 0, 0.5], "valid")
     return float(np.dot(precision, widths))
@@ -130,8 +160,11 @@ def _match_scene(gt: dict, masks, scores, cats, class_agnostic: bool, min_region
     return per_class
 
 
-def _class_ap(scenes, th: float, min_region_size: int) -> float:
-    """AP of one class at one IoU threshold over the scenes' (gt, pred) association lists."""
+def _class_ap(scenes, th: float, min_region_size: int, curve: bool = False):
+    """AP of one class at one IoU threshold over the scenes' (gt, pred) association lists.
+
+    With `curve`, returns (AP, {precision, recall, thresholds} or None where there is no ground truth).
+    """
     y_true, y_score, hard_fn = [], [], 0
     has_gt = has_pred = False
     for entry in scenes:
@@ -173,12 +206,20 @@ def _class_ap(scenes, th: float, min_region_size: int) -> float:
                 y_true.append(0.0)
                 y_score.append(conf)
     if has_gt and has_pred:
-        return average_precision(y_true, y_score, hard_fn)
-    return 0.0 if has_gt else math.nan
+        ap = average_precision(y_true, y_score, hard_fn)
+    else:
+        ap = 0.0 if has_gt else math.nan
+    if not curve:
+        return ap
+    if not has_gt:
+        return ap, None
+    # with ground truth and no prediction: the single point (recall 0, precision 1), AP 0
+    p, r, t = precision_recall(y_true, y_score, hard_fn) if has_pred else precision_recall([], [], hard_fn)
+    return ap, {"precision": p, "recall": r, "thresholds": t}
 
 
 def evaluate(gt_scenes, predictions, *, class_agnostic: bool = False,
-             min_region_size: int = MIN_REGION_SIZE) -> dict:
+             min_region_size: int = MIN_REGION_SIZE, curves: bool = False) -> dict:
     """AP, AP50 and AP25 of predictions against ground-truth scenes.
 
     Parameters
@@ -193,18 +234,24 @@ def evaluate(gt_scenes, predictions, *, class_agnostic: bool = False,
         Score every object against every prediction as one class (for methods that do not
         classify, on multi-category scenes).
     min_region_size : int
+    curves : bool
+        Also return each class's precision-recall points (for `efem_np.viz.plot_pr_curves`).
 
     Returns
     -------
     dict
         ``ap``, ``ap50``, ``ap25`` (class means), ``classes`` {name: {ap, ap50, ap25, ap_per_iou,
-        n_gt, n_pred}}, ``scenes`` (count).
+        n_gt, n_pred}}, ``scenes`` (count). With `curves`, each class also has ``pr``: {IoU
+        threshold (0.25, 0.5, 0.55, ..., 0.9, rounded to 2 decimals): {``precision``, ``recall``,
+        ``thresholds``}}, the arrays of `precision_recall`, whose area is that threshold's AP.
     """
     if len(gt_scenes) != len(predictions):
         raise ValueError(f"The parameters `gt_scenes` and `predictions` must have the same length; got "
                          f"{len(gt_scenes)} and {len(predictions)}")
     if isinstance(min_region_size, bool) or not isinstance(min_region_size, (int, np.integer)) or min_region_size < 0:
         raise ValueError(f"The parameter `min_region_size` must be a non-negative int; got {min_region_size!r}")
+    if not isinstance(curves, (bool, np.bool_)):
+        raise TypeError(f"The parameter `curves` must be a bool; got {type(curves).__name__}")
     by_class: dict = {}
     for s, (gt, pred) in enumerate(zip(gt_scenes, predictions)):
         masks, scores, cats = _check_pair(gt, pred, f"scene {s}")
@@ -216,11 +263,19 @@ def evaluate(gt_scenes, predictions, *, class_agnostic: bool = False,
         n_gt = sum(sum(1 for _, n in e["gt"] if n >= min_region_size) for e in scenes)
         if n_gt == 0:
             continue  # predictions of a class absent from the ground truth: ScanNet gives NaN, skip it
-        per_iou = [_class_ap(scenes, float(th), min_region_size) for th in IOU_THRESHOLDS]
-        classes[name] = {"ap": float(np.nanmean(per_iou)), "ap50": per_iou[0],
-                         "ap25": _class_ap(scenes, 0.25, min_region_size),
+        if curves:
+            ths = [0.25] + [float(t) for t in IOU_THRESHOLDS]
+            both = [_class_ap(scenes, th, min_region_size, curve=True) for th in ths]
+            pr = {round(th, 2): c for th, (_, c) in zip(ths, both)}
+            ap25, per_iou = both[0][0], [a for a, _ in both[1:]]
+        else:
+            per_iou = [_class_ap(scenes, float(th), min_region_size) for th in IOU_THRESHOLDS]
+            ap25 = _class_ap(scenes, 0.25, min_region_size)
+        classes[name] = {"ap": float(np.nanmean(per_iou)), "ap50": per_iou[0], "ap25": ap25,
                          "ap_per_iou": dict(zip([round(float(t), 2) for t in IOU_THRESHOLDS], per_iou)),
                          "n_gt": int(n_gt), "n_pred": int(sum(len(e["pred"]) for e in scenes))}
+        if curves:
+            classes[name]["pr"] = pr
 
     def mean(key):
         vals = [c[key] for c in classes.values()]
@@ -343,8 +398,11 @@ def _group_name(scene: dict) -> str:
     return "kitchen" if sorted(cats) == ["bottle", "bowl", "can", "mug"] else "+".join(cats)
 
 
-def evaluate_files(gt, pred, *, class_agnostic: bool = False, min_region_size: int = MIN_REGION_SIZE) -> dict:
+def evaluate_files(gt, pred, *, class_agnostic: bool = False, min_region_size: int = MIN_REGION_SIZE,
+                   curves: bool = False) -> dict:
     """`evaluate` per (category, setup) group of scene files and their result files.
+
+    `curves` adds each class's precision-recall points, as in `evaluate`.
 
     Returns
     -------
@@ -368,7 +426,8 @@ def evaluate_files(gt, pred, *, class_agnostic: bool = False, min_region_size: i
         groups[key][1].append(prediction)
     out = []
     for (cat, setup), (scenes, preds) in sorted(groups.items()):
-        res = evaluate(scenes, preds, class_agnostic=class_agnostic, min_region_size=min_region_size)
+        res = evaluate(scenes, preds, class_agnostic=class_agnostic, min_region_size=min_region_size,
+                       curves=curves)
         out.append({"category": cat, "setup": setup, **res})
 
     def mean(key):
