@@ -477,6 +477,108 @@ def _cmd_baseline(args) -> int:
     return 0
 
 
+# -- bench -----------------------------------------------------------------------------------------
+
+def _add_bench(subparsers) -> None:
+    p = subparsers.add_parser(
+        "bench", help="run the benchmark suite (EFEM and DBSCAN) and write a markdown table",
+        description="Run a fixed benchmark suite: mug z/so3/pile/tree/box/shelf, chair z/so3/pile and kitchen "
+                    "pile, from generated shapes with held-out seeds and from the real meshes of "
+                    "../shared/data/meshes, plus the development scenes of ../shared/data/scenes. Scores EFEM "
+                    "(the shipped prior of each category) and the plane + DBSCAN baseline by AP / AP50 / AP25, "
+                    "with the median seconds and the peak memory per scene (each scene runs in its own "
+                    "process). Writes OUT/bench.md and OUT/bench.json; running the same command again "
+                    "resumes, skipping finished scenes and results.")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder: scenes, results, bench.md, bench.json")
+    p.add_argument("--quick", action="store_true",
+                   help="the quick suite: one small generated mug z scene (3 mugs, 320 x 240) and light EFEM settings")
+    p.add_argument("--scenes-per-setup", type=int, metavar="N",
+                   help="scenes per generated set (default: 5; --quick: 1)")
+    p.add_argument("--setups", metavar="LIST",
+                   help="only these sets, comma-separated: names (mug_pile), categories (chair) or patterns (*_pile)")
+    p.add_argument("--methods", default="efem,dbscan", metavar="LIST",
+                   help="comma-separated methods: efem, dbscan (default: both)")
+    meshes = p.add_mutually_exclusive_group()
+    meshes.add_argument("--meshes", metavar="DIR",
+                        help="mesh root of the real-mesh sets, one folder per category (default: "
+                             "../shared/data/meshes if present; --quick: none)")
+    meshes.add_argument("--no-meshes", action="store_true", help="skip the real-mesh sets")
+    dev = p.add_mutually_exclusive_group()
+    dev.add_argument("--dev-scenes", metavar="DIR",
+                     help="development scenes, one set per sub-folder (default: ../shared/data/scenes if present; "
+                          "--quick: none)")
+    dev.add_argument("--no-dev-scenes", action="store_true", help="skip the development scenes")
+    p.add_argument("--seed", type=int, default=0, metavar="S",
+                   help="scene seeds 2000000 + 1000 S + i, EFEM seed S (default: 0)")
+    p.add_argument("--prior", action="append", default=[], metavar="CATEGORY=NAME_OR_FILE",
+                   help="use this prior for a category instead of the shipped one (e.g. chair=runs/chairA.npz); "
+                        "repeatable")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="settings",
+                   help="override one EFEM solver setting for every prior (YAML value); repeatable")
+    p.add_argument("--timeout", type=float, metavar="SECONDS", help="a method taking longer on one scene fails it")
+    p.add_argument("--readme", metavar="FILE", help="also write the tables into FILE between the lines "
+                                                    "'<!-- efem-np bench: begin -->' and '<!-- efem-np bench: end -->'")
+    p.add_argument("--list", action="store_true", help="list the sets that would run, and exit")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_bench)
+
+
+def _cmd_bench(args) -> int:
+    from pathlib import Path
+
+    from . import bench
+
+    if args.scenes_per_setup is not None and not 1 <= args.scenes_per_setup <= 1000:
+        raise ValueError(f"--scenes-per-setup must be from 1 to 1000; got {args.scenes_per_setup}")
+    if not 0 <= args.seed <= 1_000_000:
+        raise ValueError(f"--seed must be from 0 to 1000000; got {args.seed}")
+    if args.timeout is not None and not args.timeout > 0:
+        raise ValueError(f"--timeout must be > 0 seconds; got {args.timeout}")
+    methods = bench.check_methods(args.methods, name="--methods")
+    for flag, path in (("--meshes", args.meshes), ("--dev-scenes", args.dev_scenes), ("--readme", args.readme)):
+        if path is not None and not (Path(path).is_file() if flag == "--readme" else Path(path).is_dir()):
+            raise FileNotFoundError(f"{flag} {'file' if flag == '--readme' else 'folder'} {path} does not exist")
+    if Path(args.out).is_file():
+        raise ValueError(f"--out must be a folder; {args.out} is a file")
+    meshes = None if args.no_meshes else (args.meshes or "auto")
+    dev = None if args.no_dev_scenes else (args.dev_scenes or "auto")
+    priors = {}
+    for text in args.prior:
+        cat, sep, spec = text.partition("=")
+        if not sep or not cat.strip() or not spec.strip():
+            raise ValueError(f"--prior must read CATEGORY=NAME_OR_FILE (e.g. chair=runs/chairA.npz); got {text!r}")
+        if cat.strip() not in bench.PRIOR_FOR:
+            raise ValueError(f"--prior category must be one of {', '.join(bench.PRIOR_FOR)}; got {cat.strip()!r}")
+        priors[cat.strip()] = spec.strip()
+    settings = {}
+    if args.settings:
+        from .solver.config import parse_override
+
+        settings = dict(parse_override(text) for text in args.settings)
+
+    def auto(value, default):
+        return (None if args.quick else default()) if value == "auto" else value
+
+    sets = bench.suite_sets(quick=args.quick, meshes=auto(meshes, bench.default_meshes_dir),
+                            dev_scenes=auto(dev, bench.default_dev_scenes_dir))
+    sets = bench.select_sets(sets, args.setups, name="--setups")
+    if args.list:
+        for s in sets:
+            print(f"{s.source}/{s.name}" + (f" ({len(s.files)} scenes)" if s.files else ""))
+        return 0
+    report = bench._run_suite(args.out, quick=args.quick, scenes_per_setup=args.scenes_per_setup, setups=args.setups,
+                              methods=methods, meshes=meshes, dev_scenes=dev, seed=args.seed, priors=priors or None,
+                              efem_settings=settings or None, timeout=args.timeout, progress=not args.quiet,
+                              readme=args.readme)
+    for note in report["notes"]:
+        print(f"{PROG} bench: {note}", file=sys.stderr)
+    print((Path(args.out) / "bench.md").read_text(encoding="utf-8"))
+    c = report["counts"]
+    print(f"wrote {Path(args.out) / 'bench.md'} and bench.json: {len(report['rows'])} rows; scenes made {c['scenes_made']}, "
+          f"reused {c['scenes_reused']}; method runs {c['runs']}, reused {c['runs_reused']}, failed {c['failed']}")
+    return 0
+
+
 # -- entry point -----------------------------------------------------------------------------------
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -496,6 +598,7 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_make_scenes(subparsers)
     _add_eval(subparsers)
     _add_baseline(subparsers)
+    _add_bench(subparsers)
     return parser
 
 

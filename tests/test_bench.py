@@ -1,0 +1,228 @@
+"""`efem-np bench`: the quick suite end to end, resuming, a missing prior, failures, bad input.
+
+The quick suite (one generated scene of 3 upright mugs, EFEM with light settings) runs once per
+module; the other tests work on copies of its output folder, so they reuse its scene and results.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import pytest
+
+from efem_np import bench, cli
+from efem_np._resources import shipped_weights_dir
+
+DEV = Path(__file__).resolve().parents[2] / "shared" / "data" / "scenes"
+HAS_MUG = (shipped_weights_dir() / "mug.npz").exists()
+
+
+def _strict_json(path: Path):
+    def refuse(name):
+        raise ValueError(f"{path} holds {name}, which is not JSON")
+
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+def _table_rows(md: str) -> list[list[str]]:
+    """The cells of every table row of a markdown text (header and separator lines left out)."""
+    rows = []
+    for line in md.splitlines():
+        if line.startswith("|") and not line.startswith("|---") and not line.startswith("| set |"):
+            rows.append([c.strip() for c in line.strip().strip("|").split("|")])
+    return rows
+
+
+def _row(report: dict, method: str, source: str = "generated", name: str = "mug_z") -> dict:
+    return next(r for r in report["rows"] if (r["method"], r["source"], r["set"]) == (method, source, name))
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    """The quick suite run once through the command line; (output folder, its stdout)."""
+    out = tmp_path_factory.mktemp("bench") / "quick"
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = cli.main(["bench", "--quick", "--out", str(out), "--quiet"])
+    assert code == 0
+    return out, buf.getvalue()
+
+
+def _copy(quick, tmp_path) -> Path:
+    dst = tmp_path / "copy"
+    shutil.copytree(quick[0], dst)
+    return dst
+
+
+def test_quick_suite_writes_a_table_and_json(quick):
+    out, stdout = quick
+    md = (out / "bench.md").read_text()
+    assert md in stdout
+    report = _strict_json(out / "bench.json")
+    assert report["counts"] == {"scenes_made": 1, "scenes_reused": 0, "runs": 2, "runs_reused": 0, "failed": 0}
+    machine = report["machine"]
+    assert machine["cores"] >= 1 and machine["cpu"] and machine["date"][:4].isdigit()
+    assert f"{machine['cores']} cores" in md and machine["date"][:10] in md
+
+    cells = {r[3]: r for r in _table_rows(md) if r[0] == "mug_z"}
+    assert set(cells) == {"DBSCAN", "EFEM (mug)"}
+    db = _row(report, "dbscan")
+    assert db["status"] == "ok" and db["scenes"] == 1 and db["objects_per_scene"] == [3, 3]
+    # three separate upright mugs on a table: clustering finds them
+    assert db["ap50"] > 0.5 and 0 <= db["ap"] <= db["ap50"] <= db["ap25"] <= 1
+    assert db["median_seconds"] > 0 and db["peak_rss_mib"] > 10
+    assert cells["DBSCAN"][4] == f"{db['ap']:.3f}" and cells["DBSCAN"][5] == f"{db['ap50']:.3f}"
+
+    ef = _row(report, "efem")
+    if HAS_MUG:
+        assert ef["status"] == "ok", ef
+        assert 0 <= ef["ap"] <= ef["ap50"] <= ef["ap25"] <= 1
+        assert ef["median_seconds"] > 0 and ef["peak_rss_mib"] > 10
+    else:
+        assert ef["status"] == "no prior"
+
+    # every file of the documented layout is there
+    scene = out / "scenes" / "generated" / "mug_z" / "scene_000.npz"
+    assert scene.is_file() and scene.with_suffix(".json").is_file()
+    for method in ("dbscan",) + (("efem",) if HAS_MUG else ()):
+        folder = out / "results" / method / "generated" / "mug_z"
+        assert (folder / "scene_000.result.npz").is_file()
+        assert _strict_json(folder / "scene_000.json")["status"] == "ok"
+
+
+def test_rerun_skips_finished_work(quick, tmp_path):
+    out = _copy(quick, tmp_path)
+    rows = bench.run_suite(out, quick=True)
+    report = _strict_json(out / "bench.json")
+    assert report["counts"] == {"scenes_made": 0, "scenes_reused": 1, "runs": 0, "runs_reused": 2 if HAS_MUG else 1,
+                                "failed": 0}
+    before = _strict_json(quick[0] / "bench.json")
+    for method in ("dbscan", "efem"):
+        assert _row(report, method)["ap"] == _row(before, method)["ap"]
+    assert [r["method"] for r in rows] == ["efem", "dbscan"]
+
+    # one more scene per set: the first is reused, only the second is made and scored
+    bench.run_suite(out, quick=True, methods="dbscan", scenes_per_setup=2)
+    report = _strict_json(out / "bench.json")
+    assert report["counts"] == {"scenes_made": 1, "scenes_reused": 1, "runs": 1, "runs_reused": 1, "failed": 0}
+    assert _row(report, "dbscan")["scenes"] == 2
+
+
+def test_missing_prior_is_a_row_not_a_crash(quick, tmp_path, monkeypatch):
+    out = _copy(quick, tmp_path)
+    monkeypatch.setattr(bench, "_shipped_priors", lambda: [])
+    bench.run_suite(out, quick=True)
+    report = _strict_json(out / "bench.json")
+    ef, db = _row(report, "efem"), _row(report, "dbscan")
+    assert ef["status"] == "no prior" and ef["ap"] is None and "weights/mug.npz is not shipped" in ef["notes"][0]
+    assert db["status"] == "ok" and db["ap50"] > 0.5
+    md = (out / "bench.md").read_text()
+    efem_row = next(r for r in _table_rows(md) if r[0] == "mug_z" and r[3] == "EFEM (mug)")
+    assert efem_row[4:7] == ["no prior"] * 3
+
+
+def test_a_failing_scene_is_recorded_and_the_run_goes_on(quick, tmp_path):
+    out = _copy(quick, tmp_path)
+    if not HAS_MUG:
+        pytest.skip("needs weights/mug.npz for EFEM to run at all")
+    # a scene smaller than the smallest proposal: segment refuses it, inside the worker
+    rows = bench.run_suite(out, quick=True, efem_settings={"min_proposal_size": 10_000_000})
+    ef = next(r for r in rows if r["method"] == "efem")
+    assert ef["status"] == "failed" and ef["failed"] == 1
+    assert "ValueError" in ef["errors"][0] and "min_proposal_size" in ef["errors"][0]
+    assert ef["ap"] == 0.0  # a failed scene counts as one with no detections
+    assert "failed" in (out / "bench.md").read_text()
+    assert next(r for r in rows if r["method"] == "dbscan")["status"] == "ok"
+
+
+@pytest.mark.skipif(not DEV.is_dir(), reason=f"the development scenes are absent ({DEV}): ../shared is not there")
+def test_development_scenes_are_an_outside_section(quick, tmp_path):
+    out = _copy(quick, tmp_path)
+    dev = tmp_path / "dev" / "mug_z"
+    dev.mkdir(parents=True)
+    shutil.copy(DEV / "mug_z" / "scene_000.npz", dev / "scene_000.npz")
+    bench.run_suite(out, quick=True, methods=("dbscan",), dev_scenes=dev.parent)
+    report = _strict_json(out / "bench.json")
+    row = _row(report, "dbscan", "dev", "mug_z")
+    assert row["status"] == "ok" and row["scenes"] == 1
+    assert row["ap50"] == pytest.approx(1.0)  # upright mugs apart: the dev README's DBSCAN figure
+    md = (out / "bench.md").read_text()
+    assert "### Development scenes" in md and str(dev.parent) in md
+
+
+def test_update_readme_replaces_only_the_marked_part(tmp_path):
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# top\n\n{bench.README_BEGIN}\nold table\n{bench.README_END}\n\ntail\n")
+    bench.update_readme(readme, "| new | table |\n")
+    assert readme.read_text() == f"# top\n\n{bench.README_BEGIN}\n| new | table |\n{bench.README_END}\n\ntail\n"
+    (tmp_path / "plain.md").write_text("no markers\n")
+    with pytest.raises(ValueError, match="`path`"):
+        bench.update_readme(tmp_path / "plain.md", "x")
+
+
+def test_means_skip_sets_without_numbers():
+    rows = [{"source": "generated", "method": "efem", "ap": 0.5, "ap50": 0.6, "ap25": 0.7},
+            {"source": "generated", "method": "efem", "ap": None, "ap50": None, "ap25": None},
+            {"source": "generated", "method": "dbscan", "ap": math.nan, "ap50": math.nan, "ap25": math.nan}]
+    means = {m["method"]: m for m in bench._means(rows)}
+    assert means["efem"] == {"source": "generated", "method": "efem", "sets": 1, "of": 2, "ap": 0.5, "ap50": 0.6,
+                             "ap25": 0.7}
+    assert means["dbscan"]["sets"] == 0 and means["dbscan"]["ap"] is None
+
+
+@pytest.mark.parametrize("kwargs, exc, message", [
+    ({"methods": "efem,svm"}, ValueError, "`methods`"),
+    ({"methods": 3}, TypeError, "`methods`"),
+    ({"setups": "mug_zz"}, ValueError, "`setups`"),
+    ({"scenes_per_setup": 0}, ValueError, "`scenes_per_setup`"),
+    ({"seed": -1}, ValueError, "`seed`"),
+    ({"meshes": "/no/such/meshes"}, FileNotFoundError, "`meshes`"),
+    ({"dev_scenes": "/no/such/scenes"}, FileNotFoundError, "`dev_scenes`"),
+    ({"priors": ["mug"]}, TypeError, "`priors`"),
+    ({"priors": {"sofa": "mug"}}, ValueError, "`priors`"),
+    ({"priors": {"mug": "/no/such/prior.npz"}}, FileNotFoundError, "`priors`"),
+    ({"efem_settings": {"init_count": "many"}}, ValueError, "init_count"),
+    ({"timeout": -1}, ValueError, "`timeout`"),
+    ({"readme": "/no/such/README.md"}, FileNotFoundError, "`readme`"),
+])
+def test_bad_arguments_name_the_argument(tmp_path, kwargs, exc, message):
+    with pytest.raises(exc, match=message):
+        bench.run_suite(tmp_path / "out", quick=True, **kwargs)
+    assert not (tmp_path / "out").exists()  # refused before any work
+
+
+def test_out_must_not_be_a_file(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    with pytest.raises(ValueError, match="`out`"):
+        bench.run_suite(f, quick=True)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--scenes-per-setup", "0"], "--scenes-per-setup must be from 1 to 1000"),
+    (["--methods", "efem,foo"], "--methods must name one or more of efem, dbscan"),
+    (["--setups", "sofa_z"], "--setups must name sets of this suite"),
+    (["--meshes", "/no/such/dir"], "--meshes folder /no/such/dir does not exist"),
+    (["--prior", "chair"], "--prior must read CATEGORY=NAME_OR_FILE"),
+    (["--prior", "sofa=x.npz"], "--prior category must be one of"),
+    (["--set", "nonsense=1"], "unknown solver setting `nonsense`"),
+    (["--timeout", "0"], "--timeout must be > 0"),
+    (["--meshes", "x", "--no-meshes"], "not allowed with argument"),
+])
+def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
+    assert cli.main(["bench", "--quick", "--out", str(tmp_path / "o"), *args]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_cli_list_prints_the_sets(capsys, tmp_path):
+    assert cli.main(["bench", "--out", str(tmp_path), "--list", "--no-meshes", "--no-dev-scenes",
+                     "--setups", "chair,kitchen"]) == 0
+    assert capsys.readouterr().out.split() == ["generated/chair_z", "generated/chair_so3", "generated/chair_pile",
+                                               "generated/kitchen_pile"]
