@@ -256,6 +256,8 @@ def _add_segment(subparsers) -> None:
     p.add_argument("--out", metavar="RESULT.npz", help="result file to write (default: <SCENE stem>.result.npz "
                                                        "next to the scene)")
     p.add_argument("--mesh-dir", metavar="DIR", help="also write one PLY mesh per instance into DIR")
+    p.add_argument("--png", metavar="OUT.png", help="also draw the scene coloured by instance, with meshes, boxes "
+                                                    "and confidences, into this PNG (needs matplotlib)")
     p.add_argument("--preset", metavar="NAME_OR_FILE", help="solver preset for every prior (default: each "
                                                             "prior's own, e.g. mug)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="settings",
@@ -284,11 +286,25 @@ def _cmd_segment(args) -> int:
         raise FileNotFoundError(f"--out folder {out.parent} does not exist")
     if args.seed < 0:
         raise ValueError(f"--seed must be >= 0; got {args.seed}")
+    if args.png is not None:
+        import importlib.util
+
+        png = Path(args.png)
+        if png.suffix.lower() != ".png":
+            raise ValueError(f"--png must be a .png file; got {args.png!r}")
+        if not png.parent.is_dir():
+            raise FileNotFoundError(f"--png folder {png.parent} does not exist")
+        if importlib.util.find_spec("matplotlib") is None:
+            raise ValueError("--png needs matplotlib (pip install matplotlib, or the 'viz' extra)")
     overrides = dict(parse_override(text) for text in args.settings)
     preset = load_preset(args.preset, overrides) if args.preset else (overrides or None)
     seg = segment(scene, priors=tuple(args.prior or ("mug",)), preset=preset, seed=args.seed,
                   progress=not args.quiet, up_axis=args.up_axis)
     seg.save(out, mesh_dir=args.mesh_dir)
+    if args.png is not None:
+        from .viz import plot_segmentation
+
+        plot_segmentation(seg, path=args.png)
     seconds = time.perf_counter() - start
     lines = [f"{scene.name}: {len(seg)} instance{'s' if len(seg) != 1 else ''} in {len(seg.labels)} points, "
              f"{seconds:.1f} s; wrote {out}"]
@@ -297,6 +313,8 @@ def _cmd_segment(args) -> int:
                      f"  scale {seg.scales[k]:.3g}  at ({', '.join(f'{v:.3f}' for v in seg.translations[k])})")
     if args.mesh_dir and len(seg):
         lines.append(f"meshes in {args.mesh_dir}")
+    if args.png is not None:
+        lines.append(f"picture {args.png}")
     print("\n".join(lines))
     return 0
 
