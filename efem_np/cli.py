@@ -319,6 +319,69 @@ def _cmd_segment(args) -> int:
     return 0
 
 
+# -- segment-many (a folder of scenes on a Dask cluster) -------------------------------------------
+
+def _add_segment_many(subparsers) -> None:
+    p = subparsers.add_parser(
+        "segment-many", help="segment every scene of folders on a Dask cluster (needs the 'batch' extra)",
+        description="Segment every scene file of the given folders (or files) with EFEM on a Dask cluster: a local "
+                    "cluster of --workers processes, or an existing scheduler. Writes OUT/<path inside the folder>"
+                    ".result.npz per scene (as baseline does, so eval pairs them) and OUT/segment-many.json. Scenes "
+                    "whose result file exists are skipped, so running the same command again resumes; a scene "
+                    "that fails is reported and the others go on (exit code 1 if any failed). Needs "
+                    "dask.distributed: pip install 'efem_np[batch]'.")
+    p.add_argument("scenes", nargs="+", metavar="SCENE_OR_DIR",
+                   help="scene files (.npz, .ply, .pcd, .xyz, .npy) or folders, searched recursively")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
+    p.add_argument("--prior", action="append", metavar="NAME_OR_FILE",
+                   help="a shipped prior name or a weight file; repeat for several (default: mug)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="an existing dask.distributed scheduler (tcp://host:8786) instead of a local cluster; its "
+                        "workers need efem_np and the same file paths")
+    p.add_argument("--workers", type=int, metavar="N", help="local cluster workers (default: the cores available)")
+    p.add_argument("--threads-per-worker", type=int, default=1, metavar="T",
+                   help="threads of each local worker and its priors (default: 1)")
+    p.add_argument("--preset", metavar="NAME_OR_FILE", help="solver preset for every prior (default: each prior's own)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="settings",
+                   help="override one solver setting (YAML value, e.g. init_count=[200]); repeatable")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed of every scene (default: 0)")
+    p.add_argument("--up-axis", choices=("x", "y", "z"), default="z", help="the scenes' up axis (default: z)")
+    p.add_argument("--mesh-dir", metavar="DIR", help="also write each instance's mesh (PLY) into DIR")
+    p.add_argument("--png", action="store_true", help="also draw each scene beside its result (needs matplotlib)")
+    p.add_argument("--overwrite", action="store_true", help="segment scenes whose result file exists again")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_segment_many)
+
+
+def _cmd_segment_many(args) -> int:
+    import importlib.util
+
+    from .solver.config import load_preset, parse_override
+
+    if importlib.util.find_spec("distributed") is None:
+        raise ValueError("segment-many needs dask.distributed: pip install 'efem_np[batch]'")
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers must be >= 1; got {args.workers}")
+    if args.threads_per_worker < 1:
+        raise ValueError(f"--threads-per-worker must be >= 1; got {args.threads_per_worker}")
+    if args.seed < 0:
+        raise ValueError(f"--seed must be >= 0; got {args.seed}")
+    from .batch import segment_many
+
+    overrides = dict(parse_override(text) for text in args.settings)
+    preset = load_preset(args.preset, overrides) if args.preset else (overrides or None)
+    summary = segment_many(args.scenes, tuple(args.prior or ("mug",)), out_dir=args.out, client=args.scheduler,
+                           n_workers=args.workers, threads_per_worker=args.threads_per_worker, preset=preset,
+                           seed=args.seed, up_axis=args.up_axis, mesh_dir=args.mesh_dir, png=args.png,
+                           overwrite=args.overwrite, progress=not args.quiet)
+    lines = [f"segment-many: {len(summary.done)} segmented, {len(summary.skipped)} skipped (result exists), "
+             f"{len(summary.failed)} failed, on {summary.workers} worker{'s' if summary.workers != 1 else ''} in "
+             f"{summary.wall_s:.1f} s; summary {args.out}/segment-many.json"]
+    lines += [f"  failed: {r['scene']}: {r['error']}" for r in summary.failed]
+    print("\n".join(lines))
+    return 0 if summary.ok else 1
+
+
 # -- make-scenes, eval, baseline (the benchmark's scenes, scoring and classical baseline) --------
 
 def _add_make_scenes(subparsers) -> None:
@@ -613,6 +676,7 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_info(subparsers)
     _add_train(subparsers)
     _add_segment(subparsers)
+    _add_segment_many(subparsers)
     _add_make_scenes(subparsers)
     _add_eval(subparsers)
     _add_baseline(subparsers)

@@ -218,7 +218,17 @@ def read_points(path):
         # whole scene contract: `segment` reads clouds with no ground truth, and non-finite rows,
         # which it drops with a warning.
         try:
-            with np.load(p, allow_pickle=False) as z:
+            z = np.load(p, allow_pickle=False)
+        except (OSError, EOFError) as exc:
+            raise ValueError(f"scene file {str(p)!r} is not a readable .npz: {exc}") from exc
+        except ValueError as exc:
+            # not a zip at all: NumPy falls back to unpickling, refuses, and speaks only of pickled data
+            raise ValueError(f"scene file {str(p)!r} is not a readable .npz (not a zip archive)") from exc
+        if not hasattr(z, "files"):
+            raise ValueError(f"scene file {str(p)!r} is not a .npz archive (it holds a single array; save "
+                             f".npy files with the .npy suffix)")
+        try:
+            with z:
                 if "points" not in z.files:
                     raise ValueError(f"scene file {str(p)!r} has no `points` array (it holds {z.files})")
                 pts, normals = z["points"], (z["normals"] if "normals" in z.files else None)
