@@ -16,8 +16,8 @@ The job is a JSON object:
 The report holds ``status`` (``"ok"`` or ``"failed"``), ``seconds`` (wall time of the method on the
 loaded scene: reading the file, starting Python and importing the libraries are not counted),
 ``cpu_seconds`` (user + system time of this process over the same span), ``peak_rss_mib`` (the
-peak resident memory of this whole process, `resource.getrusage` ``ru_maxrss``: interpreter and
-libraries included), ``import_rss_mib`` (the same peak just before the method ran),
+peak resident memory of this whole process, interpreter and libraries included: see
+`_peak_rss_mib`), ``import_rss_mib`` (the same peak just before the method ran),
 ``n_instances``, ``warnings`` and, on failure, ``error``. The exit code is 0, or 1 when the method
 raised (the report says why).
 """
@@ -32,12 +32,25 @@ import warnings
 
 
 def _peak_rss_mib() -> float | None:
+    """This process's peak resident memory in MiB.
+
+    Linux: ``VmHWM`` of ``/proc/self/status``, the high-water mark of this process's own address
+    space. Not `resource.getrusage`'s ``ru_maxrss``: Linux carries the parent's peak over into
+    the child at ``exec``, so a child of a large parent would report the parent's size. Elsewhere
+    ``ru_maxrss`` (bytes on macOS, KiB otherwise); None where neither exists (Windows).
+    """
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0  # kB
+    except (OSError, ValueError, IndexError):
+        pass
     try:
         import resource
     except ImportError:  # Windows
         return None
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    # KiB on Linux, bytes on macOS
     return float(peak) / (1024.0 * 1024.0 if sys.platform == "darwin" else 1024.0)
 
 

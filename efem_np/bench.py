@@ -28,10 +28,11 @@ a group (kitchen, bowls), are scored class-agnostically for both methods.
 **Timing and memory.** Every (scene, method) pair runs in a fresh Python process
 (``python -m efem_np._bench_worker``). Its seconds are the wall time of the method on the loaded
 scene (starting Python, importing the libraries and reading the file are not counted); its
-memory is that process's peak resident set size (`resource.getrusage` ``ru_maxrss`` read by the
-process itself at the end), which includes the interpreter and libraries (``import_rss_mib`` in
-the JSON is the same peak just before the method ran). A row gives the median seconds over its
-scenes and the largest peak.
+memory is that process's peak resident set size, read by the process itself at the end
+(``VmHWM`` of ``/proc/self/status`` on Linux; not ``ru_maxrss``, which Linux carries over from
+the parent at ``exec``), interpreter and libraries included (``import_rss_mib`` in the JSON is
+the same peak just before the method ran). A row gives the median seconds over its scenes and
+the largest peak.
 
 **Resuming.** Everything lives under the output folder::
 
@@ -92,6 +93,8 @@ SCENE_SEED = 2_000_000
 """Scene ``i`` of a set has seed ``SCENE_SEED + 1000 * seed + i``."""
 
 DEFAULT_SCENES_PER_SETUP = 5
+_RECORD_VERSION = 2
+"""Part of every result record's key: bumped when what a record measures changes, so old ones are redone."""
 SOURCES = ("generated", "meshes", "dev")
 _TITLES = {"generated": "Generated shapes (held-out seeds)", "meshes": "Real meshes",
            "dev": "Development scenes (independent generator)"}
@@ -136,7 +139,8 @@ def _default_dir(*parts: str) -> pathlib.Path | None:
     for base in (pathlib.Path.cwd().parent, _REPO.parent):
         p = base.joinpath("shared", *parts)
         if p.is_dir():
-            return p
+            rel = pathlib.Path(os.path.relpath(p))
+            return rel if rel.parts[:2] == ("..", "shared") else p  # shown as ../shared/... where it is
     return None
 
 
@@ -660,14 +664,14 @@ def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, 
                     job = {"method": method, "scene": str(path.resolve()), "result": str(result.resolve())}
                     if method == "efem":
                         job.update(prior=str(prior_info[bset.category][1]), preset=preset, seed=seed)
-                        key = {"prior": spec_name, "prior_sha256": sha, "preset": preset, "seed": seed,
+                        key = {"version": _RECORD_VERSION, "prior": spec_name, "prior_sha256": sha, "preset": preset, "seed": seed,
                                "scene_sha1": srec["sha1"]}
                     else:
                         from .baseline import DBSCANConfig
 
                         cat = "object" if "+" in bset.category or bset.category == "kitchen" else bset.category
                         job.update(category=cat, setup=bset.setup)
-                        key = {"config": asdict(DBSCANConfig.for_category(cat, bset.setup)), "category": cat,
+                        key = {"version": _RECORD_VERSION, "config": asdict(DBSCANConfig.for_category(cat, bset.setup)), "category": cat,
                                "scene_sha1": srec["sha1"]}
                     rec = _run_job(job, key, out / rel / f"{path.stem}.json", timeout)
                     rec["result"] = str(result)
@@ -687,7 +691,7 @@ def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, 
 
     report = {"machine": machine_info(),
               "settings": {"quick": quick, "scenes_per_setup": n, "seed": seed,
-                           "scene_seeds": f"{SCENE_SEED + 1000 * seed} + i", "methods": list(methods),
+                           "scene_seeds": f"{SCENE_SEED + 1000 * seed:,} + i", "methods": list(methods),
                            "setups": None if setups is None else (setups if isinstance(setups, str)
                                                                   else list(setups)),
                            "meshes": None if meshes is None else str(meshes),
@@ -701,11 +705,10 @@ def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, 
     _write_json(out / "bench.json", report)
     from .io import atomic_write
 
-    table = format_markdown(_normal(report))
     with atomic_write(out / "bench.md", "w") as f:
-        f.write(table)
+        f.write(format_markdown(_normal(report)))
     if readme is not None:
-        update_readme(readme, table)
+        update_readme(readme, format_markdown(_normal(report), title=False))
     return _normal(report)
 
 
@@ -803,8 +806,8 @@ def _header(report: dict) -> list:
     m, s = report["machine"], report["settings"]
     load = m.get("load_average")
     threads = m.get("threads") or "all cores"
-    lines = [f"Measured {m['date'][:10]} with efem_np {m['efem_np']} on {m['cores']} cores "
-             f"({m['usable_cores']} usable) of {m['cpu']}"
+    lines = [f"Measured {m['date'][:10]} with efem_np {m['efem_np']} on {m['cpu']}, {m['cores']} cores "
+             f"({m['usable_cores']} usable)"
              + (f", {m['memory_gib']:g} GiB memory" if m.get("memory_gib") else "")
              + f"; Python {m['python']}, NumPy {m['numpy']}; EFEM threads: {threads}"
              + (f"; load average {load[0]:g} at the start (other work was running)" if load and load[0] >= 0.5 else "")
@@ -815,16 +818,27 @@ def _header(report: dict) -> list:
                  + (f"; EFEM settings on top of each prior's preset: {json.dumps(s['efem_preset_overrides'])}"
                     if s.get("efem_preset_overrides") else "; EFEM: each prior's own preset")
                  + (f"; sets: {s['setups']}" if s.get("setups") else "") + ".")
+    base = [r["import_rss_mib"] for r in report.get("scenes", []) if r.get("import_rss_mib") is not None]
+    base = f", about {np.median(base):.0f} MiB of it before the method starts" if base else ""
     lines.append("AP is the mean over IoU 0.50:0.05:0.90 (ScanNet style), AP50 and AP25 at IoU 0.5 and 0.25. "
                  "Seconds: median wall time of the method on one loaded scene. Peak MiB: the largest peak resident "
                  "memory of the process that ran one scene (each scene runs in a fresh process; the figure "
-                 "includes Python and the libraries).")
+                 f"includes Python and the libraries{base}).")
     return lines
 
 
-def format_markdown(report: dict) -> str:
-    """The markdown tables of a report (``bench.json``): one section per source of scenes."""
-    lines = ["## Benchmark", ""] + _header(report) + [""]
+def format_markdown(report: dict, *, title: bool = True) -> str:
+    """The markdown tables of a report (``bench.json``): one section per source of scenes.
+
+    Parameters
+    ----------
+    report : dict
+        ``bench.json``'s content (`run_suite` writes it).
+    title : bool
+        Start with a ``# efem_np benchmark`` heading (``bench.md``); without it the text starts
+        with the machine and settings, for a README section (the sources are ``###`` headings).
+    """
+    lines = (["# efem_np benchmark", ""] if title else []) + _header(report) + [""]
     for note in report.get("notes", []):
         lines += [f"Note: {note}.", ""]
     for source in SOURCES:
@@ -866,7 +880,7 @@ def update_readme(path, table: str) -> None:
     path : str or path-like
         A markdown file holding both marker lines, begin before end.
     table : str
-        The new text (`format_markdown`'s output, or ``bench.md``).
+        The new text (``format_markdown(report, title=False)``).
     """
     from .io import atomic_write
 

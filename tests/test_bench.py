@@ -98,7 +98,9 @@ def test_quick_suite_writes_a_table_and_json(quick):
 
 def test_rerun_skips_finished_work(quick, tmp_path):
     out = _copy(quick, tmp_path)
-    rows = bench.run_suite(out, quick=True)
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# project\n\n## Results\n\n{bench.README_BEGIN}\n{bench.README_END}\n\n## Tests\n")
+    rows = bench.run_suite(out, quick=True, readme=readme)
     report = _strict_json(out / "bench.json")
     assert report["counts"] == {"scenes_made": 0, "scenes_reused": 1, "runs": 0, "runs_reused": 2 if HAS_MUG else 1,
                                 "failed": 0}
@@ -106,6 +108,10 @@ def test_rerun_skips_finished_work(quick, tmp_path):
     for method in ("dbscan", "efem"):
         assert _row(report, method)["ap"] == _row(before, method)["ap"]
     assert [r["method"] for r in rows] == ["efem", "dbscan"]
+    text = readme.read_text()  # the same tables, without bench.md's title, between the markers
+    assert text.startswith("# project\n\n## Results\n\n") and text.endswith(f"{bench.README_END}\n\n## Tests\n")
+    assert "### Generated shapes" in text and "# efem_np benchmark" not in text
+    assert (out / "bench.md").read_text().split("\n", 2)[2].strip() in text
 
     # one more scene per set: the first is reused, only the second is made and scored
     bench.run_suite(out, quick=True, methods="dbscan", scenes_per_setup=2)
