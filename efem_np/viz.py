@@ -526,7 +526,7 @@ def plot_segmentation(seg, points=None, *, views=("oblique", "top"), meshes: boo
         title = f"{k} instance{'s' if k != 1 else ''}" + (f": confidences {', '.join(f'{c:.2f}' for c in conf[:8])}"
                                                           + (" ..." if k > 8 else "") if k else "")
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.96))     # room for the suptitle
     return _maybe_save(fig, path)
 
 
@@ -934,7 +934,7 @@ def plot_em_steps(trace, seg=None, *, stages=("initial", "converged", "deduplica
             ax.axvline(x, color="grey", linewidth=0.8, linestyle="--")
             ax.text(x, ax.get_ylim()[1], " " + ", ".join(keys), fontsize=7, va="top", color="grey")
     fig.suptitle(f"EFEM proposals, episode {episode} ({name} view)", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.96))     # room for the suptitle
     return _maybe_save(fig, path)
 
 
@@ -1022,7 +1022,7 @@ def plot_pr_curves(results, *, iou: float = 0.5, path=None, title: str | None = 
         ax.set_title(f"{t} (n_gt {max(p[t]['n_gt'] for p in methods.values() if t in p)})", fontsize=9)
         ax.legend(fontsize=7, loc="lower left")
     fig.suptitle(title or f"precision-recall at IoU {iou:g}", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.96))     # room for the suptitle
     return _maybe_save(fig, path)
 
 
@@ -1150,5 +1150,5 @@ def plot_prior_sheet(prior="mug", shapes=None, *, n: int = 8, category: str | No
         ax.set_title(text, fontsize=7)
     fig.suptitle(title or f"prior {pr.name!r}: reconstructions (blue) of {n_in} input points (red), {name} view",
                  fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.96))     # room for the suptitle
     return _maybe_save(fig, path)
