@@ -10,6 +10,7 @@ the results are bitwise identical whatever the thread count.
 from __future__ import annotations
 
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, Sequence
 
@@ -33,13 +34,36 @@ def default_threads() -> int:
         return os.cpu_count() or 1
 
 
+_CONTROLLER = None
+_EXECUTORS: dict = {}
+_LOCK = threading.Lock()
+
+
+def _blas_controller():
+    # Building a ThreadpoolController scans every loaded shared library (milliseconds); the
+    # decoder runs thousands of small batches during mesh extraction, so build it once.
+    global _CONTROLLER
+    if _CONTROLLER is None:
+        from threadpoolctl import ThreadpoolController
+
+        _CONTROLLER = ThreadpoolController()
+    return _CONTROLLER
+
+
+def _executor(threads: int) -> ThreadPoolExecutor:
+    # One long-lived pool per thread count: starting threads on every call costs more than a
+    # small decoder batch, and on a busy machine a new thread may wait a whole time slice to run.
+    with _LOCK:
+        pool = _EXECUTORS.get(threads)
+        if pool is None:
+            pool = _EXECUTORS[threads] = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="efem_np")
+        return pool
+
+
 def run_pieces(fn: Callable, pieces: Sequence, threads: int | None = None) -> list:
     """``[fn(p) for p in pieces]``, spread over `threads` threads with single-threaded BLAS."""
-    from threadpoolctl import threadpool_limits
-
     threads = default_threads() if threads is None else int(threads)
-    with threadpool_limits(limits=1, user_api="blas"):
-        if threads <= 1 or len(pieces) <= 1:
+    with _blas_controller().limit(limits=1, user_api="blas"):
+        if threads <= 1 or len(pieces) <= 1 or threading.current_thread().name.startswith("efem_np"):
             return [fn(p) for p in pieces]
-        with ThreadPoolExecutor(max_workers=min(threads, len(pieces))) as pool:
-            return list(pool.map(fn, pieces))
+        return list(_executor(threads).map(fn, pieces))

@@ -110,9 +110,12 @@ class Segmentation:
         """Reconstructed surfaces (trimesh, world frame), one per instance.
 
         They are the meshes the rejection stage extracted (needed for coverage anyway), kept with
-        the result; a `Segmentation` built from a result file has none (empty list) unless the
-        meshes were given.
+        the result, or, when that stage used a coarser grid (``reject_mesh_resolution``), extracted
+        at ``mesh_resolution`` on first access. A `Segmentation` built from a result file has none
+        (empty list) unless the meshes were given.
         """
+        if callable(self._meshes):
+            self._meshes = self._meshes()
         return list(self._meshes or [])
 
     def to_open3d(self):
@@ -218,6 +221,28 @@ def _load_priors(priors):
     if len(set(names)) != len(names):
         raise ValueError(f"The parameter `priors` must not repeat a category; got {names}")
     return loaded, names
+
+
+def _output_meshes(result, rank, priors, configs):
+    """The rejection stage's meshes, or a function that extracts them at the output grid when
+    the rejection stage used a coarser one (`SolverConfig.reject_mesh_resolution`)."""
+    order = [int(i) for i in rank]
+    if all(configs[result.prior_index[i]].reject_resolution == configs[result.prior_index[i]].mesh_resolution
+           for i in order):
+        return [result.meshes[i] for i in order]
+
+    def extract():
+        out = []
+        for i in order:
+            cfg = configs[result.prior_index[i]]
+            if cfg.reject_resolution == cfg.mesh_resolution:
+                out.append(result.meshes[i])
+            else:
+                out.append(priors[result.prior_index[i]].mesh(result.latents[i], resolution=cfg.mesh_resolution,
+                                                             coarse=cfg.mesh_coarse))
+        return out
+
+    return extract
 
 
 def _instance_category(prior, name: str, matched: str) -> str:
@@ -354,5 +379,5 @@ def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress
                         rotations=result.rotations[rank], translations=result.translations[rank],
                         scales=result.scales[rank], bbox_extents=result.bbox_extents[rank],
                         stationarity=result.s1[rank], coverage=result.coverage[rank], points=raw_points,
-                        meshes=[result.meshes[i] for i in rank], timings=timings,
+                        meshes=_output_meshes(result, rank, prior_objs, configs), timings=timings,
                         active_counts=result.active_counts)

@@ -178,3 +178,57 @@ def test_zero_phase_two_and_one_episode_settings_run(prior, scene):
     pts, nrm, inst = scene
     seg = efem_np.segment(pts, nrm, priors=(prior,), preset={"init_count": [60], "phase2_steps": 0}, seed=0)
     assert ap50(inst, seg.masks, seg.scores) == 1.0
+
+
+def test_coarse_early_steps_find_the_same_spheres(prior, scene, seg):
+    pts, nrm, inst = scene
+    # a share of 1 is the faithful method exactly
+    whole = efem_np.segment(pts, nrm, priors=(prior,), preset={**FAST, "coarse_steps": 5, "coarse_fraction": 1.0},
+                            seed=0)
+    assert np.array_equal(whole.masks, seg.masks) and np.array_equal(whole.scores, seg.scores)
+    coarse = efem_np.segment(pts, nrm, priors=(prior,), preset={**FAST, "coarse_steps": 5, "coarse_fraction": 0.3},
+                             seed=0)
+    assert ap50(inst, coarse.masks, coarse.scores) == 1.0
+    # the output masks come from full-resolution steps: as large as the faithful ones
+    for k in range(len(coarse)):
+        best = max(iou(coarse.masks[k], m) for m in seg.masks)
+        assert best > 0.9
+
+
+def test_coarse_e_step_sees_only_the_subset_and_scales_inlier_counts(prior, scene):
+    from efem_np.solver.estep import e_step
+    from efem_np.solver.proposals import Scene, init_pool
+    from efem_np.solver.mstep import encode_pool, sample_independent
+
+    pts, nrm, _ = scene
+    sc = Scene(pts, nrm)
+    cfg = load_preset("mug", {**FAST, "coarse_steps": 2, "coarse_fraction": 0.25})
+    rng = np.random.default_rng(0)
+    pool = init_pool(sc, np.ones(len(sc), bool), 8, cfg.init_radius, "sphere", rng, 0, 0)
+    samples = sample_independent(pool, prior.n_points, cfg.background_omega, rng)
+    latent = encode_pool(prior, sc.points, samples)
+    outside = sc.outside_subset(0.25)
+    assert 0.2 < 1 - outside.mean() < 0.3
+    early = e_step(sc, prior, pool, latent, samples, cfg, step=1)
+    late = e_step(sc, prior, pool, latent, samples, cfg, step=2)
+    assert not outside[early.support.index].any() and outside[late.support.index].any()
+    # the scaled inlier counts estimate the full-resolution ones
+    ratio = early.inliers[late.inliers > 200] / late.inliers[late.inliers > 200]
+    assert len(ratio) and np.all((ratio > 0.75) & (ratio < 1.25))
+    with pytest.raises(ValueError, match="`coarse_fraction`"):
+        load_preset("mug", {"coarse_fraction": 0.0})
+
+
+def test_coarser_rejection_meshes_still_give_full_resolution_output_meshes(prior, scene, seg):
+    pts, nrm, inst = scene
+    fast = efem_np.segment(pts, nrm, priors=(prior,), preset={**FAST, "reject_mesh_resolution": 64}, seed=0)
+    assert ap50(inst, fast.masks, fast.scores) == 1.0
+    assert callable(fast._meshes)                      # extracted only when asked for
+    meshes = fast.meshes
+    assert len(meshes) == len(fast) and not callable(fast._meshes)
+    # the same grid as the faithful run's meshes: about as many faces for the same sphere
+    for mesh in meshes:
+        nearest = min(seg.meshes, key=lambda m: np.linalg.norm(m.vertices.mean(0) - mesh.vertices.mean(0)))
+        assert 0.8 < len(mesh.faces) / len(nearest.faces) < 1.25
+    with pytest.raises(ValueError, match="`reject_mesh_resolution`"):
+        load_preset("mug", {"reject_mesh_resolution": 48})

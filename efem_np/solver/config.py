@@ -90,6 +90,17 @@ class SolverConfig:
         δ_C of the confidence C = S1 · min(S2, δ_C) / δ_C.
     mesh_resolution, mesh_coarse : int
         Final and first grid of the coarse-to-fine marching cubes (the authors: 128 from 32).
+    reject_mesh_resolution : int
+        Speed, not in the authors' method: the grid of the meshes that the rejection stage poses
+        and scores (0, the default: `mesh_resolution`). The output meshes are still extracted at
+        `mesh_resolution`, when they are first asked for.
+    coarse_steps, coarse_fraction : int, float
+        Speed, not in the authors' method: the E-steps of global steps 0 … coarse_steps − 1 see
+        only a fixed random share `coarse_fraction` of the scene points (inlier counts are scaled
+        back up by 1 / coarse_fraction for the size rule). Early proposals are many and blurry, and
+        their neighbourhoods large, so this is where the decoder spends most of its time; W, the
+        dedup masks and S1 are all estimated on the same subset, so they stay comparable across
+        proposals. 0 (the default) is the faithful method.
     description : str
     """
 
@@ -129,6 +140,9 @@ class SolverConfig:
     confidence_coverage_th: float = 0.4
     mesh_resolution: int = 128
     mesh_coarse: int = 32
+    reject_mesh_resolution: int = 0
+    coarse_steps: int = 0
+    coarse_fraction: float = 1.0
     description: str = field(default="", compare=False)
 
     def __post_init__(self):
@@ -146,7 +160,7 @@ class SolverConfig:
         def bad(key, msg):
             raise ValueError(f"invalid solver setting `{key}`: {msg}")
 
-        for key in ("phase1_steps", "phase2_steps", "schedule_end_step", "icp_iterations"):
+        for key in ("phase1_steps", "phase2_steps", "schedule_end_step", "icp_iterations", "coarse_steps"):
             if not isinstance(getattr(self, key), int) or getattr(self, key) < 0:
                 bad(key, f"expected an int >= 0, got {getattr(self, key)!r}")
         for key in ("episodes", "min_proposal_size", "n_store", "mesh_resolution", "mesh_coarse"):
@@ -173,12 +187,25 @@ class SolverConfig:
         for key in ("init_radius", "error_radius"):
             if not getattr(self, key) > 0:
                 bad(key, f"expected a length > 0 (m), got {getattr(self, key)!r}")
+        if isinstance(self.coarse_fraction, bool) or not isinstance(self.coarse_fraction, (int, float)) \
+                or not 0 < self.coarse_fraction <= 1:
+            bad("coarse_fraction", f"expected a share in (0, 1], got {self.coarse_fraction!r}")
         if not self.confidence_coverage_th > 0:
             bad("confidence_coverage_th", f"expected > 0, got {self.confidence_coverage_th!r}")
-        levels = self.mesh_resolution // self.mesh_coarse
-        if self.mesh_resolution % self.mesh_coarse or levels & (levels - 1) or self.mesh_coarse < 2:
-            bad("mesh_resolution", f"must be mesh_coarse ({self.mesh_coarse}) times a power of two, "
-                                   f"got {self.mesh_resolution}")
+        for key in ("mesh_resolution", "reject_mesh_resolution"):
+            res = getattr(self, key)
+            if key == "reject_mesh_resolution" and res == 0:
+                continue
+            if not isinstance(res, int) or res < 1:
+                bad(key, f"expected an int >= 1, got {res!r}")
+            levels = res // self.mesh_coarse
+            if res % self.mesh_coarse or levels & (levels - 1) or self.mesh_coarse < 2:
+                bad(key, f"must be mesh_coarse ({self.mesh_coarse}) times a power of two, got {res}")
+
+    @property
+    def reject_resolution(self) -> int:
+        """The grid of the rejection stage's meshes."""
+        return self.reject_mesh_resolution or self.mesh_resolution
 
     # -- helpers ------------------------------------------------------------------------------------
     def replace(self, **changes) -> "SolverConfig":

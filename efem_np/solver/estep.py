@@ -83,9 +83,16 @@ def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: So
     """The pool after the E-step of global `step`, for the new `latent` and M-step `samples`.
 
     The returned pool's support is the new neighbourhood, with W, sdf, deg, inlier counts and S1.
+    In the first ``cfg.coarse_steps`` steps the neighbourhood holds only the scene's fixed subset
+    of share ``cfg.coarse_fraction``, and the inlier counts are scaled to the whole scene.
     """
+    coarse = step < cfg.coarse_steps and cfg.coarse_fraction < 1.0
+    exclude = unavailable
+    if coarse:
+        outside = scene.outside_subset(cfg.coarse_fraction)
+        exclude = outside if unavailable is None else (outside | unavailable)
     nbr = scene.radius_search(np.asarray(latent.center), cfg.error_radius,
-                              cylinder=cfg.init_crop == "cylinder", exclude=unavailable)
+                              cylinder=cfg.init_crop == "cylinder", exclude=exclude)
     x = scene.points[nbr.index]
     if len(x):
         sdf, grad = prior.decoder.sdf_and_grad(latent, x, nbr.offsets)
@@ -93,8 +100,10 @@ def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: So
         sdf, grad = np.zeros(0, np.float32), np.zeros((0, 3), np.float32)
     deg = normal_angle(scene.normals[nbr.index], grad).astype(np.float32)
     w, inlier = weights_from_errors(sdf, deg, cfg, step)
+    inliers = np.bincount(nbr.owner(), inlier, minlength=len(pool))
+    if coarse:
+        inliers = np.rint(inliers / cfg.coarse_fraction)
     out = dataclasses.replace(pool, support=nbr, weight=w, latent=latent, samples=samples,
-                              sdf=np.asarray(sdf, np.float32), deg=deg,
-                              inliers=np.bincount(nbr.owner(), inlier, minlength=len(pool)).astype(np.int64))
+                              sdf=np.asarray(sdf, np.float32), deg=deg, inliers=inliers.astype(np.int64))
     out.s1 = stationary_score(out, samples, cfg)
     return out

@@ -111,6 +111,18 @@ class Scene:
         up = np.asarray(up, dtype=np.float64).reshape(3)
         self.up = up / np.linalg.norm(up)
         self._indices = {}
+        self._outside_subset = {}
+
+    def outside_subset(self, fraction: float) -> np.ndarray:
+        """(N,) bool: the points outside this scene's fixed random subset of share `fraction`.
+
+        The subset depends only on the point order (a constant seed), not on the solver's random
+        stream, so configurations with and without it draw the same proposals.
+        """
+        key = float(fraction)
+        if key not in self._outside_subset:
+            self._outside_subset[key] = np.random.default_rng(20230613).random(len(self)) >= key
+        return self._outside_subset[key]
 
     def __len__(self) -> int:
         return len(self.points)

@@ -177,7 +177,7 @@ def reject_pool(scene: Scene, prior, codebook: dict, pool: Pool, cfg: SolverConf
     latent = pool.latent
     for i in range(k):
         one = latent[i]
-        mesh = prior.mesh(one, resolution=cfg.mesh_resolution, coarse=cfg.mesh_coarse)
+        mesh = prior.mesh(one, resolution=cfg.reject_resolution, coarse=cfg.mesh_coarse)
         extra["mesh"].append(mesh)
         if len(mesh.faces) == 0 or not np.isfinite(mesh.vertices).all():
             continue
