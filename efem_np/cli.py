@@ -264,6 +264,9 @@ def _add_segment(subparsers) -> None:
                    help="override one solver setting (YAML value, e.g. init_count=[200]); repeatable")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default: 0)")
     p.add_argument("--up-axis", choices=("x", "y", "z"), default="z", help="the scene's up axis (default: z)")
+    p.add_argument("--max-points", type=int, default=200_000, metavar="N",
+                   help="solve a denser scene on a voxel downsampling of at most N points; 0: never "
+                        "(default: 200000)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_segment)
 
@@ -299,7 +302,7 @@ def _cmd_segment(args) -> int:
     overrides = dict(parse_override(text) for text in args.settings)
     preset = load_preset(args.preset, overrides) if args.preset else (overrides or None)
     seg = segment(scene, priors=tuple(args.prior or ("mug",)), preset=preset, seed=args.seed,
-                  progress=not args.quiet, up_axis=args.up_axis)
+                  progress=not args.quiet, up_axis=args.up_axis, max_points=args.max_points or None)
     seg.save(out, mesh_dir=args.mesh_dir)
     if args.png is not None:
         from .viz import plot_segmentation
@@ -572,7 +575,8 @@ def _add_bench(subparsers) -> None:
                     "resumes, skipping finished scenes and results.")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder: scenes, results, bench.md, bench.json")
     p.add_argument("--quick", action="store_true",
-                   help="the quick suite: one small generated mug z scene (3 mugs, 320 x 240) and light EFEM settings")
+                   help="the quick suite: one small generated mug z scene (3 mugs, 320 x 240) and light EFEM "
+                        "settings; with --setups, those sets at that scale")
     p.add_argument("--scenes-per-setup", type=int, metavar="N",
                    help="scenes per generated set (default: 5; --quick: 1)")
     p.add_argument("--setups", metavar="LIST",
@@ -640,7 +644,7 @@ def _cmd_bench(args) -> int:
     def auto(value, default):
         return (None if args.quick else default()) if value == "auto" else value
 
-    sets = bench.suite_sets(quick=args.quick, meshes=auto(meshes, bench.default_meshes_dir),
+    sets = bench.suite_sets(quick=args.quick and args.setups is None, meshes=auto(meshes, bench.default_meshes_dir),
                             dev_scenes=auto(dev, bench.default_dev_scenes_dir))
     sets = bench.select_sets(sets, args.setups, name="--setups")
     if args.list:

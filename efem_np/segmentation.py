@@ -188,6 +188,34 @@ def estimate_normals(points: np.ndarray, up, *, max_nn: int = 30, radius_factor:
     return normals
 
 
+def _downsample(points: np.ndarray, normals: np.ndarray, max_points: int, up):
+    """(points, normals, nearest): an Open3D voxel downsampling with at most `max_points` points
+    (the smallest such voxel, by bisection on a log scale) and, for every input point, the index
+    of its nearest downsampled point."""
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
+    pcd.normals = o3d.utility.Vector3dVector(normals.astype(np.float64))
+    extent = float(np.ptp(points, axis=0).max())
+    lo, hi = 0.0, max(extent, 1e-6) / 10.0
+    while len(pcd.voxel_down_sample(hi).points) > max_points:
+        lo, hi = hi, hi * 2.0
+    for _ in range(14):
+        mid = np.sqrt(lo * hi) if lo > 0 else hi / 2.0
+        lo, hi = (mid, hi) if len(pcd.voxel_down_sample(mid).points) > max_points else (lo, mid)
+    thin = pcd.voxel_down_sample(hi)
+    out_pts = np.asarray(thin.points, dtype=np.float32)
+    out_nrm = np.asarray(thin.normals, dtype=np.float64)
+    length = np.linalg.norm(out_nrm, axis=1, keepdims=True)
+    # Averaged normals of a voxel straddling an edge can cancel; keep a unit vector anyway.
+    out_nrm = np.where(length > 1e-6, out_nrm / np.maximum(length, 1e-12), np.asarray(up, np.float64)[None])
+    out_nrm = out_nrm.astype(np.float32)
+    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(out_pts))
+    nns.knn_index()
+    idx, _ = nns.knn_search(o3d.core.Tensor(np.ascontiguousarray(points, dtype=np.float32)), 1)
+    return out_pts, out_nrm, idx.numpy()[:, 0].astype(np.int64)
+
+
 def _load_priors(priors):
     from .prior import ShapePrior, load_prior
 
@@ -282,8 +310,12 @@ def _configs(preset, priors, names):
                     f"got {type(preset).__name__}")
 
 
+#: Scenes with more points are solved on a voxel-downsampled copy (see `segment`).
+DEFAULT_MAX_POINTS = 200_000
+
+
 def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress: bool = False,
-            up_axis: str = "z") -> Segmentation:
+            up_axis: str = "z", max_points: int | None = DEFAULT_MAX_POINTS) -> Segmentation:
     """Find every instance of the prior categories in a scene (EFEM, reference §3).
 
     Parameters
@@ -309,6 +341,13 @@ def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress
         A tqdm bar on stderr.
     up_axis : {'z', 'y', 'x'}
         The scene's up axis (cylinder crops, orientation checks, normal orientation).
+    max_points : int or None
+        A scene with more finite points is solved on an Open3D voxel downsampling of it with
+        the smallest voxel that leaves at most this many points, and every input point then
+        takes the masks of its nearest solved point. The solver's cost grows with the points
+        in each proposal's neighbourhood, so this bounds time and memory on dense scans (a
+        1M-point scan); the authors' scenes hold 30–130k points and are solved as they are.
+        ``min_proposal_size`` is scaled by the downsampling ratio. None: never downsample.
 
     Returns
     -------
@@ -321,6 +360,9 @@ def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress
     check_choice(up_axis, "up_axis", tuple(_UP))
     up = np.asarray(_UP[up_axis])
     rng = as_rng(seed)
+    if max_points is not None and (isinstance(max_points, bool) or not isinstance(max_points, (int, np.integer))
+                                   or max_points < 1000):
+        raise ValueError(f"The parameter `max_points` must be None or an int >= 1000; got {max_points!r}")
     prior_objs, names = _load_priors(priors)
     configs = _configs(preset, prior_objs, names)
 
@@ -354,10 +396,21 @@ def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress
                           UserWarning, stacklevel=2)
             nrm = nrm.copy()
             nrm[bad] = estimated[bad]
+    # Solve on a canonical point order (lexicographic), so that a permutation of the input
+    # permutes the labels and nothing else.
+    order = np.lexsort(np.concatenate([pts, nrm], axis=1).T[::-1])
+    solve_pts, solve_nrm, nearest = pts[order], nrm[order], None
+    if max_points is not None and len(solve_pts) > max_points:
+        solve_pts, solve_nrm, nearest = _downsample(solve_pts, solve_nrm, int(max_points), up)
+        thin_order = np.lexsort(np.concatenate([solve_pts, solve_nrm], axis=1).T[::-1])
+        solve_pts, solve_nrm = solve_pts[thin_order], solve_nrm[thin_order]
+        nearest = np.argsort(thin_order)[nearest]
+        # The size rule counts points: keep its meaning at the new density.
+        ratio = len(solve_pts) / len(pts)
+        configs = [c.replace(min_proposal_size=max(1, int(round(c.min_proposal_size * ratio)))) for c in configs]
     t_prepare = time.perf_counter() - start
 
-    order = np.lexsort(np.concatenate([pts, nrm], axis=1).T[::-1])
-    result = solve(pts[order], nrm[order], prior_objs, configs, up=up, rng=rng, progress=progress)
+    result = solve(solve_pts, solve_nrm, prior_objs, configs, up=up, rng=rng, progress=progress)
 
     k = len(result.scores)
     # Most confident first; ties keep the acceptance order (stable sort).
@@ -365,7 +418,12 @@ def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress
     kept_rows = np.flatnonzero(cloud.keep)
     masks = np.zeros((k, n_input), dtype=bool)
     for row, i in enumerate(rank):
-        masks[row, kept_rows[order[result.masks[i]]]] = True
+        if nearest is None:
+            masks[row, kept_rows[order[result.masks[i]]]] = True
+        else:
+            solved = np.zeros(len(solve_pts), dtype=bool)
+            solved[result.masks[i]] = True
+            masks[row, kept_rows[order[solved[nearest]]]] = True
     labels = np.full(n_input, -1, dtype=np.int32)
     for row in range(k - 1, -1, -1):                     # the most confident instance wins
         labels[masks[row]] = row

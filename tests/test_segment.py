@@ -232,3 +232,20 @@ def test_coarser_rejection_meshes_still_give_full_resolution_output_meshes(prior
         assert 0.8 < len(mesh.faces) / len(nearest.faces) < 1.25
     with pytest.raises(ValueError, match="`reject_mesh_resolution`"):
         load_preset("mug", {"reject_mesh_resolution": 48})
+
+
+def test_a_dense_scene_is_solved_downsampled_and_every_point_labelled(prior, scene):
+    pts, nrm, inst = scene
+    seg = efem_np.segment(pts, nrm, priors=(prior,), preset={"init_count": [120]}, seed=0, max_points=8000)
+    assert seg.masks.shape == (len(seg), len(pts)) and seg.labels.shape == (len(pts),)
+    assert ap50(inst, seg.masks, seg.scores) == 1.0
+    for k in range(len(seg)):                            # masks reach the points that were not solved
+        best = max(iou(seg.masks[k], inst == g) for g in range(3))
+        assert best > 0.7
+    from efem_np.segmentation import _downsample
+    thin, thin_nrm, nearest = _downsample(pts, nrm, 8000, (0.0, 0.0, 1.0))
+    assert 0.6 * 8000 < len(thin) <= 8000 and nearest.shape == (len(pts),)
+    np.testing.assert_allclose(np.linalg.norm(thin_nrm, axis=1), 1.0, atol=1e-5)
+    assert np.linalg.norm(thin[nearest] - pts, axis=1).max() < 0.05
+    with pytest.raises(ValueError, match="`max_points`"):
+        efem_np.segment(pts, nrm, priors=(prior,), preset=FAST, max_points=10)
