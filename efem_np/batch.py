@@ -34,7 +34,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["BatchSummary", "find_scenes", "segment_many"]
+__all__ = ["BatchSummary", "find_scenes", "result_path", "segment_many"]
 
 log = logging.getLogger(__name__)
 
@@ -133,7 +133,19 @@ def find_scenes(paths) -> list[tuple[Path, Path]]:
 
 
 def result_path(out_dir, rel) -> Path:
-    """``out_dir/<rel without its suffix>.result.npz``."""
+    """Where `segment_many` writes the result of a scene.
+
+    Parameters
+    ----------
+    out_dir : str or path-like
+    rel : str or path-like
+        The scene's path inside its folder (`find_scenes`).
+
+    Returns
+    -------
+    pathlib.Path
+        ``out_dir/<rel without its suffix>.result.npz``.
+    """
     rel = Path(rel)
     return Path(out_dir) / rel.with_name(rel.stem + ".result.npz")
 

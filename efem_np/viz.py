@@ -195,7 +195,7 @@ def _draw_mesh(ax, mesh, basis, colour, *, alpha=_MESH_ALPHA, max_faces=None, zo
     if len(f) == 0 or len(v) == 0:
         return
     if max_faces is not None and len(f) > max_faces:
-        f = f[np.linspace(0, len(f) - 1, max_faces).astype(np.int64)]  # evenly spaced faces: a lighter sketch
+        v, f = _decimate(v, f, max_faces)
     tri = v[f]
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     length = np.linalg.norm(n, axis=1)
@@ -217,6 +217,17 @@ def _draw_mesh(ax, mesh, basis, colour, *, alpha=_MESH_ALPHA, max_faces=None, zo
     # opaque meshes get edges in their face colour, which hides the antialiasing seams between triangles
     ax.add_collection(PolyCollection(xy, facecolors=rgba, edgecolors=rgba if edges else "none",
                                      linewidths=0.3 if edges else 0, zorder=zorder, rasterized=True))
+
+
+def _decimate(v, f, max_faces):
+    """At most `max_faces` faces by quadric decimation (Open3D); the mesh unchanged without Open3D."""
+    try:
+        import open3d as o3d
+    except ImportError:
+        return v, f
+    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f.astype(np.int32)))
+    m = m.simplify_quadric_decimation(target_number_of_triangles=int(max_faces))
+    return np.asarray(m.vertices, np.float64), np.asarray(m.triangles, np.int64)
 
 
 _BOX_EDGES = [(0, 1), (1, 3), (3, 2), (2, 0), (4, 5), (5, 7), (7, 6), (6, 4), (0, 4), (1, 5), (2, 6), (3, 7)]
@@ -374,20 +385,23 @@ def _render_open3d(pts, colours, meshes, mesh_colours, boxes, box_colours, basis
 # -- segmentations ---------------------------------------------------------------------------------------
 
 def _result_fields(seg, points):
-    """(points, labels, masks, scores, categories, rotations, translations, extents, meshes)."""
+    """(points, labels, masks, scores, categories, rotations, translations, extents, meshes()).
+
+    `meshes` is a function: a `Segmentation` may extract its meshes on first access.
+    """
     from .segmentation import Segmentation
 
     if isinstance(seg, Segmentation):
         fields = {k: getattr(seg, k) for k in ("labels", "masks", "scores", "categories", "rotations",
                                                "translations", "bbox_extents")}
-        meshes = seg.meshes or None
+        meshes = lambda: seg.meshes or None          # noqa: E731 - extracted on first use (lazy meshes)
         own_points = seg.points
     elif isinstance(seg, (str, os.PathLike)):
         from .io import read_result
 
-        fields, meshes, own_points = read_result(seg), None, None
+        fields, meshes, own_points = read_result(seg), (lambda: None), None
     elif isinstance(seg, dict):
-        fields, meshes, own_points = seg, None, None
+        fields, meshes, own_points = seg, (lambda: None), None
     else:
         raise TypeError(f"The parameter `seg` must be a Segmentation, a result file path or a result dict; got "
                         f"{type(seg).__name__}")
@@ -424,7 +438,7 @@ def _result_fields(seg, points):
 
 
 def plot_segmentation(seg, points=None, *, views=("oblique", "top"), meshes: bool = True, boxes: bool = True,
-                      scores: bool = True, max_points: int | None = 60_000, max_faces: int | None = 20_000,
+                      scores: bool = True, max_points: int | None = 60_000, max_faces: int | None = 8_000,
                       point_size: float | None = None, renderer: str = "auto", title: str | None = None,
                       path=None, figsize=None, dpi: int = 110, seed: int = 0):
     """The scene coloured by instance, with each instance's mesh, oriented box and confidence.
@@ -444,7 +458,8 @@ def plot_segmentation(seg, points=None, *, views=("oblique", "top"), meshes: boo
     max_points : int or None
         Points drawn at most (a seeded random subset of larger scenes); None draws all.
     max_faces : int or None
-        Faces drawn per mesh at most by the matplotlib renderer (evenly spaced ones beyond that).
+        Faces drawn per mesh at most by the matplotlib renderer: larger meshes are simplified
+        (Open3D quadric decimation) for the picture; None draws every face.
     point_size : float, optional
         Marker size (points²) or, for Open3D, pixels; default from the point count.
     renderer : {'auto', 'open3d', 'matplotlib'}
@@ -478,7 +493,8 @@ def plot_segmentation(seg, points=None, *, views=("oblique", "top"), meshes: boo
     if not named:
         raise ValueError("The parameter `views` must hold at least one view; got an empty sequence")
     engine = _pick_renderer(renderer)
-    pts, labels, masks, conf, cats, rots, trans, extents, mesh_list = _result_fields(seg, points)
+    pts, labels, masks, conf, cats, rots, trans, extents, get_meshes = _result_fields(seg, points)
+    mesh_list = get_meshes() if (meshes or boxes) else None
     finite = np.isfinite(pts).all(axis=1)
     rows = np.flatnonzero(finite)[_subsample(int(finite.sum()), max_points, seed)]
     p, colours = pts[rows], _label_colours(labels[rows])
@@ -578,7 +594,18 @@ class EMStage:
         return len(self.ids)
 
     def owner(self, n_points: int) -> np.ndarray:
-        """(n_points,) the proposal (row) each point is drawn in: its largest W, then the nearest centre; −1 for none."""
+        """The proposal each point is drawn in: the one with the largest W there, ties to the first row.
+
+        Parameters
+        ----------
+        n_points : int
+            Points of the scene (``len(EMTrace.points)``).
+
+        Returns
+        -------
+        (n_points,) int64
+            Row of the owning proposal, −1 where no proposal holds the point.
+        """
         out = np.full(n_points, -1, np.int64)
         if not len(self.index):
             return out
@@ -613,7 +640,23 @@ class EMTrace:
         return [(s.episode, s.key) for s in self.stages]
 
     def stage(self, key: str, episode: int = 0) -> EMStage:
-        """The stage `key` of `episode` (see `EMStage.key`); KeyError listing the recorded keys if absent."""
+        """The recorded stage `key` of `episode`.
+
+        Parameters
+        ----------
+        key : str
+            See `EMStage.key`.
+        episode : int
+
+        Returns
+        -------
+        EMStage
+
+        Raises
+        ------
+        KeyError
+            If it was not recorded; the message lists the keys that were.
+        """
         for s in self.stages:
             if s.key == key and s.episode == episode:
                 return s

@@ -279,3 +279,13 @@ def test_cli_segment_png(prior, scene, tmp_path):
     for bad, msg in (("s.jpg", "--png must be a .png file"), ("no/s.png", "--png folder")):
         res = subprocess.run(run + ["--png", str(tmp_path / bad)], capture_output=True, text=True, timeout=300)
         assert res.returncode == 2 and res.stderr.count("\n") == 1 and msg in res.stderr, res.stderr
+
+
+def test_large_meshes_are_simplified_for_the_picture_not_thinned():
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.05)            # 20,480 faces
+    v, f = viz._decimate(np.asarray(sphere.vertices), np.asarray(sphere.faces), 2000)
+    assert 1000 < len(f) <= 2000
+    np.testing.assert_allclose(np.linalg.norm(v, axis=1), 0.05, rtol=0.02)   # still the sphere, closed
+    assert trimesh.Trimesh(v, f, process=True).is_watertight
