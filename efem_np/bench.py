@@ -48,7 +48,7 @@ no detections.
 
 **Quick suite** (``quick=True``, for tests): one generated mug ``z`` scene of 3 mugs seen at
 320 x 240, and EFEM with the light settings `QUICK_EFEM`; real-mesh and development scenes only
-when asked for.
+when asked for. With `setups`, the chosen sets of the full suite at that scale (one scene each).
 """
 
 from __future__ import annotations
@@ -96,8 +96,8 @@ DEFAULT_SCENES_PER_SETUP = 5
 _RECORD_VERSION = 2
 """Part of every result record's key: bumped when what a record measures changes, so old ones are redone."""
 SOURCES = ("generated", "meshes", "dev")
-_TITLES = {"generated": "Generated shapes (held-out seeds)", "meshes": "Real meshes",
-           "dev": "Development scenes (independent generator)"}
+_TITLES = {"generated": "Generated shapes, held-out seeds", "meshes": "Real meshes",
+           "dev": "Development scenes from an independent generator"}
 _LABELS = {"efem": "EFEM", "dbscan": "DBSCAN"}
 _REPO = pathlib.Path(__file__).resolve().parent.parent
 README_BEGIN = "<!-- efem-np bench: begin -->"
@@ -461,6 +461,10 @@ def _run_job(job: dict, key: dict, record_path: pathlib.Path, timeout) -> dict:
             stale.unlink()
     t0 = time.perf_counter()
     try:
+        load = round(os.getloadavg()[0], 2)
+    except (OSError, AttributeError):
+        load = None
+    try:
         # the package's parent folder first on the path, so a source checkout runs without an install
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(_REPO)] + [p for p in [os.environ.get("PYTHONPATH")]
                                                                          if p]))
@@ -475,7 +479,8 @@ def _run_job(job: dict, key: dict, record_path: pathlib.Path, timeout) -> dict:
         report = {"status": "failed", "error": f"timed out after {timeout:g} s"}
     if report_path.exists():
         report_path.unlink()
-    record = {**report, "key": key, "process_seconds": time.perf_counter() - t0}
+    record = {**report, "key": key, "process_seconds": time.perf_counter() - t0, "load_average": load,
+              "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds")}
     _write_json(record_path, record)
     return {**_normal(record), "skipped": False}
 
@@ -525,7 +530,8 @@ def _row(bset: BenchSet, method: str, label: str, scene_paths, scene_recs, metho
         row["median_points"] = int(np.median(pts))
     if row["scenes_failed_to_generate"]:
         errs = sorted({r.get("error", "?") for r in scene_recs if r.get("status") != "ok"})
-        row["notes"].append(f"{row['scenes_failed_to_generate']} scene(s) could not be made ({errs[0]})")
+        row["notes"].append(f"{row['scenes_failed_to_generate']} of {len(scene_recs)} scenes could not be made "
+                            f"({errs[0]})")
     if prior_note:
         row["status"] = "no prior"
         row["notes"].insert(0, prior_note)
@@ -564,7 +570,8 @@ def _plan(out: pathlib.Path, sets, n: int, seed: int, quick: bool, meshes) -> li
         items = []
         for i in range(n):
             spec = {"category": bset.category, "setup": bset.setup, "seed": SCENE_SEED + 1000 * seed + i,
-                    "objects": "generated" if bset.source == "generated" else str(meshes),
+                    # the resolved folder: the same scenes whatever the working folder or spelling
+                    "objects": "generated" if bset.source == "generated" else str(pathlib.Path(meshes).resolve()),
                     "settings": settings}
             items.append((out / "scenes" / bset.source / bset.name / f"scene_{i:03d}.npz", spec))
         plan.append((bset, items))
@@ -622,7 +629,8 @@ def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, 
         load_preset("mug", preset)  # unknown or bad settings fail here, before any work
     preset = preset or None
 
-    sets = select_sets(suite_sets(quick=quick, meshes=meshes, dev_scenes=dev_scenes), setups)
+    # quick with --setups: those sets of the full suite, at the quick suite's scale
+    sets = select_sets(suite_sets(quick=quick and setups is None, meshes=meshes, dev_scenes=dev_scenes), setups)
     plan = _plan(out, sets, n, seed, quick, meshes)
     pools = _MeshPools(meshes) if meshes is not None else None
     by_spec, prior_info = {}, {}  # prior_info: category -> (spec, path, sha256, note)
@@ -685,7 +693,7 @@ def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, 
                                       **{k: srec.get(k) for k in ("n_points", "n_objects")},
                                       **{k: mrec.get(k) for k in ("status", "seconds", "cpu_seconds", "peak_rss_mib",
                                                                   "import_rss_mib", "n_instances", "error",
-                                                                  "skipped")}})
+                                                                  "skipped", "date", "load_average")}})
     finally:
         bar.close()
 
@@ -725,7 +733,7 @@ def run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, m
     quick : bool
         The quick suite: one small generated mug ``z`` scene (3 mugs, 320 x 240 cameras) and EFEM
         with `QUICK_EFEM`; no real-mesh or development scenes unless `meshes` / `dev_scenes` name
-        a folder.
+        a folder. With `setups`, the chosen sets of the full suite at that scale.
     scenes_per_setup : int, optional
         Scenes per generated set (default `DEFAULT_SCENES_PER_SETUP`, quick: 1), at most 1000.
     setups : str or sequence of str, optional
@@ -804,19 +812,31 @@ def _secs(v) -> str:
 
 def _header(report: dict) -> list:
     m, s = report["machine"], report["settings"]
-    load = m.get("load_average")
+    runs = [r for r in report.get("scenes", []) if r.get("status") == "ok"]
+    # the records say when and under what load each result was measured (a rerun may reuse them all)
+    dates = sorted(r["date"][:10] for r in runs if r.get("date")) or [m["date"][:10]]
+    when = dates[0] if dates[0] == dates[-1] else f"{dates[0]} to {dates[-1]}"
+    loads = [r["load_average"] for r in runs if r.get("load_average") is not None]
+    if not loads and m.get("load_average"):
+        loads = [m["load_average"][0]]
+    load = (f"; 1-minute load average when the methods started: median {np.median(loads):.1f}, "
+            f"max {max(loads):.1f} (other work was running)" if loads and max(loads) >= 0.5 else "")
     threads = m.get("threads") or "all cores"
-    lines = [f"Measured {m['date'][:10]} with efem_np {m['efem_np']} on {m['cpu']}, {m['cores']} cores "
+    lines = [f"Measured {when} with efem_np {m['efem_np']} on {m['cpu']}, {m['cores']} cores "
              f"({m['usable_cores']} usable)"
              + (f", {m['memory_gib']:g} GiB memory" if m.get("memory_gib") else "")
-             + f"; Python {m['python']}, NumPy {m['numpy']}; EFEM threads: {threads}"
-             + (f"; load average {load[0]:g} at the start (other work was running)" if load and load[0] >= 0.5 else "")
-             + "."]
+             + f"; Python {m['python']}, NumPy {m['numpy']}; EFEM threads: {threads}{load}."]
     suite = "quick suite" if s["quick"] else "full suite"
-    lines.append(f"{suite.capitalize()}, {s['scenes_per_setup']} scene(s) per generated set, scene seeds "
-                 f"{s['scene_seeds']}; methods: {', '.join(s['methods'])}"
-                 + (f"; EFEM settings on top of each prior's preset: {json.dumps(s['efem_preset_overrides'])}"
-                    if s.get("efem_preset_overrides") else "; EFEM: each prior's own preset")
+    from .scenes.generate import HELD_OUT_SEED
+
+    n = s["scenes_per_setup"]
+    efem = ""
+    if "efem" in s["methods"]:
+        efem = (f"; EFEM settings on top of each prior's preset: {json.dumps(s['efem_preset_overrides'])}"
+                if s.get("efem_preset_overrides") else "; EFEM with each prior's own preset")
+    lines.append(f"{suite.capitalize()}, {n} scene{'s' if n != 1 else ''} per generated set (scene seeds "
+                 f"{s['scene_seeds']}; generated shapes have seeds from {HELD_OUT_SEED:,}, the priors' training "
+                 f"and validation shapes 0-499 and 1,000,000 +); methods: {', '.join(s['methods'])}{efem}"
                  + (f"; sets: {s['setups']}" if s.get("setups") else "") + ".")
     base = [r["import_rss_mib"] for r in report.get("scenes", []) if r.get("import_rss_mib") is not None]
     base = f", about {np.median(base):.0f} MiB of it before the method starts" if base else ""

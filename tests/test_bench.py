@@ -232,3 +232,8 @@ def test_cli_list_prints_the_sets(capsys, tmp_path):
                      "--setups", "chair,kitchen"]) == 0
     assert capsys.readouterr().out.split() == ["generated/chair_z", "generated/chair_so3", "generated/chair_pile",
                                                "generated/kitchen_pile"]
+
+
+def test_quick_with_setups_takes_those_sets_of_the_full_suite(capsys, tmp_path):
+    assert cli.main(["bench", "--quick", "--out", str(tmp_path), "--list", "--setups", "*_pile"]) == 0
+    assert capsys.readouterr().out.split() == ["generated/mug_pile", "generated/chair_pile", "generated/kitchen_pile"]
