@@ -817,10 +817,13 @@ def _header(report: dict) -> list:
     dates = sorted(r["date"][:10] for r in runs if r.get("date")) or [m["date"][:10]]
     when = dates[0] if dates[0] == dates[-1] else f"{dates[0]} to {dates[-1]}"
     loads = [r["load_average"] for r in runs if r.get("load_average") is not None]
-    if not loads and m.get("load_average"):
-        loads = [m["load_average"][0]]
-    load = (f"; 1-minute load average when the methods started: median {np.median(loads):.1f}, "
-            f"max {max(loads):.1f} (other work was running)" if loads and max(loads) >= 0.5 else "")
+    if loads:
+        load = (f"; 1-minute load average when the methods started: median {np.median(loads):.1f}, "
+                f"max {max(loads):.1f}" + (" (other work was running)" if max(loads) >= 0.5 else ""))
+    elif m.get("load_average"):  # records from before loads were kept: only the load of this run is known
+        load = f"; 1-minute load average when this table was made: {m['load_average'][0]:.1f}"
+    else:
+        load = ""
     threads = m.get("threads") or "all cores"
     lines = [f"Measured {when} with efem_np {m['efem_np']} on {m['cpu']}, {m['cores']} cores "
              f"({m['usable_cores']} usable)"

@@ -237,3 +237,17 @@ def test_cli_list_prints_the_sets(capsys, tmp_path):
 def test_quick_with_setups_takes_those_sets_of_the_full_suite(capsys, tmp_path):
     assert cli.main(["bench", "--quick", "--out", str(tmp_path), "--list", "--setups", "*_pile"]) == 0
     assert capsys.readouterr().out.split() == ["generated/mug_pile", "generated/chair_pile", "generated/kitchen_pile"]
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").is_file(), reason="reads VmHWM from /proc (Linux only)")
+def test_worker_peak_memory_is_its_own_not_the_parents():
+    """Linux hands a parent's peak RSS (ru_maxrss) to a child at exec; the worker must not report that."""
+    import subprocess
+    import sys
+
+    ballast = bytearray(256 * 2**20)
+    ballast[::4096] = b"\1" * len(ballast[::4096])  # touch every page: the parent's peak grows by 256 MiB
+    code = "from efem_np._bench_worker import _peak_rss_mib; print(_peak_rss_mib())"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    del ballast
+    assert 1 < float(out) < 200
