@@ -672,15 +672,15 @@ def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, 
                     job = {"method": method, "scene": str(path.resolve()), "result": str(result.resolve())}
                     if method == "efem":
                         job.update(prior=str(prior_info[bset.category][1]), preset=preset, seed=seed)
-                        key = {"version": _RECORD_VERSION, "prior": spec_name, "prior_sha256": sha, "preset": preset, "seed": seed,
-                               "scene_sha1": srec["sha1"]}
+                        key = {"version": _RECORD_VERSION, "prior": spec_name, "prior_sha256": sha,
+                               "preset": preset, "seed": seed, "scene_sha1": srec["sha1"]}
                     else:
                         from .baseline import DBSCANConfig
 
                         cat = "object" if "+" in bset.category or bset.category == "kitchen" else bset.category
                         job.update(category=cat, setup=bset.setup)
-                        key = {"version": _RECORD_VERSION, "config": asdict(DBSCANConfig.for_category(cat, bset.setup)), "category": cat,
-                               "scene_sha1": srec["sha1"]}
+                        key = {"version": _RECORD_VERSION, "category": cat, "scene_sha1": srec["sha1"],
+                               "config": asdict(DBSCANConfig.for_category(cat, bset.setup))}
                     rec = _run_job(job, key, out / rel / f"{path.stem}.json", timeout)
                     rec["result"] = str(result)
                     counts["runs_reused" if rec.get("skipped") else "runs"] += 1
@@ -794,7 +794,8 @@ def _means(rows: list) -> list:
             if not sel:
                 continue
             out.append({"source": source, "method": method, "sets": len(have), "of": len(sel),
-                        **{k: (float(np.mean([r[k] for r in have])) if have else None) for k in ("ap", "ap50", "ap25")}})
+                        **{k: (float(np.mean([r[k] for r in have])) if have else None)
+                           for k in ("ap", "ap50", "ap25")}})
     return out
 
 

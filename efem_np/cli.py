@@ -659,8 +659,10 @@ def _cmd_bench(args) -> int:
         print(f"{PROG} bench: {note}", file=sys.stderr)
     print((Path(args.out) / "bench.md").read_text(encoding="utf-8"))
     c = report["counts"]
-    print(f"wrote {Path(args.out) / 'bench.md'} and bench.json: {len(report['rows'])} rows; scenes made {c['scenes_made']}, "
-          f"reused {c['scenes_reused']}; method runs {c['runs']}, reused {c['runs_reused']}, failed {c['failed']}")
+    n = len(report["rows"])
+    print(f"wrote {Path(args.out) / 'bench.md'} and bench.json: {n} row{'s' if n != 1 else ''}; "
+          f"scenes made {c['scenes_made']}, reused {c['scenes_reused']}; method runs {c['runs']}, "
+          f"reused {c['runs_reused']}, failed {c['failed']}")
     return 0
 
 
