@@ -328,7 +328,7 @@ def segment_many(paths, priors=("mug",), *, out_dir, client=None, n_workers: int
     if todo:
         client_obj, cluster, own = _connect(client, workers, threads_per_worker)
         try:
-            summary.workers = len(client_obj.scheduler_info(n_workers=-1).get("workers", {})) or workers
+            summary.workers = _worker_count(client_obj) or workers
             sent = [client_obj.scatter(p, broadcast=True) if not isinstance(p, str) else p for p in specs]
             futures = {}
             for scene, rel, target in todo:
@@ -364,6 +364,14 @@ def segment_many(paths, priors=("mug",), *, out_dir, client=None, n_workers: int
     with atomic_write(out / SUMMARY_NAME, "w") as f:
         json.dump(summary.to_dict(), f, indent=1, sort_keys=True)
     return summary
+
+
+def _worker_count(client) -> int:
+    try:   # distributed >= 2025 lists only the first 5 workers unless asked for all
+        info = client.scheduler_info(n_workers=-1)
+    except TypeError:
+        info = client.scheduler_info()
+    return len(info.get("workers", {}))
 
 
 def _cores() -> int:

@@ -13,13 +13,17 @@ Every ``plot_*`` function returns a `matplotlib.figure.Figure` (shown inline in 
 
 Renderers (``renderer=`` of `plot_segmentation`):
 
-- ``"open3d"``: Open3D's `OffscreenRenderer` (Filament). It needs a Vulkan (or EGL) driver, which
-  headless servers and containers usually lack.
+- ``"open3d"``: Open3D's `OffscreenRenderer` (Filament). On Linux it needs a Vulkan driver (a
+  GPU's, or Mesa's software one: Debian ``libvulkan1`` + ``mesa-vulkan-drivers``), which headless
+  servers and containers usually lack.
 - ``"matplotlib"``: an orthographic projection drawn with matplotlib: points as a scatter, far
   to near; meshes as Lambert-shaded, back-face-culled triangles, half transparent, over the
   points; oriented boxes as lines. It runs everywhere.
-- ``"auto"`` (default): ``open3d`` when `offscreen_available()`, else ``matplotlib``. The
-  environment variable ``EFEM_NP_RENDERER`` (``open3d`` or ``matplotlib``) overrides ``auto``.
+- ``"auto"`` (default): ``open3d`` when `offscreen_available()` on a GPU's driver, else
+  ``matplotlib`` (Mesa's software Vulkan driver, lavapipe, works but takes minutes for a scene
+  with several meshes). The environment variable ``EFEM_NP_RENDERER`` (``open3d`` or
+  ``matplotlib``) overrides ``auto``. Open3D renders in a child process; if it fails there,
+  ``auto`` warns and draws with matplotlib.
 
 Views are ``"oblique"`` (azimuth −60°, elevation 30°), ``"top"``, ``"front"`` (from −y), ``"side"``
 (from +x), or an ``(azimuth, elevation)`` pair in degrees, for a scene with Z up.
@@ -37,6 +41,7 @@ import functools
 import math
 import os
 import threading
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -294,29 +299,50 @@ _PROBE = ("import open3d as o3d\n"
           "print('efem-np-offscreen-ok')\n")
 
 
+def _vulkan_loadable() -> bool:
+    """Whether the Vulkan loader can be opened (Open3D's renderer needs it on Linux)."""
+    import ctypes
+
+    for name in ("libvulkan.so.1", "libvulkan.so"):
+        try:
+            ctypes.CDLL(name)
+            return True
+        except OSError:
+            continue
+    return False
+
+
 @functools.lru_cache(maxsize=1)
+def _offscreen_probe() -> str:
+    """'gpu', 'software' (a CPU Vulkan driver such as Mesa's lavapipe) or 'none'."""
+    import subprocess
+    import sys
+
+    if sys.platform.startswith("linux") and not _vulkan_loadable():
+        return "none"
+    try:
+        done = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True, timeout=120)
+    except (OSError, subprocess.TimeoutExpired):
+        return "none"
+    if done.returncode != 0 or "efem-np-offscreen-ok" not in done.stdout:
+        return "none"
+    text = (done.stdout + done.stderr).lower()
+    return "software" if ("software device" in text or "llvmpipe" in text) else "gpu"
+
+
 def offscreen_available() -> bool:
     """Whether Open3D's `OffscreenRenderer` works here (checked once per process, in a subprocess).
 
-    It needs a Vulkan library; when none is installed the answer is False at once. Otherwise a
-    16 × 16 render is tried in a child process (a broken GPU driver may abort a process, so never
-    in this one).
+    On Linux it needs the Vulkan loader (``libvulkan.so.1``) and a driver (a GPU's, or Mesa's
+    software ``lavapipe``); when the loader is missing the answer is False at once. Otherwise a
+    16 × 16 render is tried in a child process (a broken driver may abort a process, so never in
+    this one).
 
     Returns
     -------
     bool
     """
-    import ctypes.util
-    import subprocess
-    import sys
-
-    if ctypes.util.find_library("vulkan") is None:
-        return False
-    try:
-        done = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True, timeout=120)
-    except (OSError, subprocess.TimeoutExpired):
-        return False
-    return done.returncode == 0 and "efem-np-offscreen-ok" in done.stdout
+    return _offscreen_probe() != "none"
 
 
 def _pick_renderer(renderer):
@@ -329,7 +355,8 @@ def _pick_renderer(renderer):
             if env not in ("open3d", "matplotlib"):
                 raise ValueError(f"EFEM_NP_RENDERER must be 'open3d' or 'matplotlib'; got {env!r}")
             return env
-        return "open3d" if offscreen_available() else "matplotlib"
+        # a software Vulkan driver renders several meshes far slower than matplotlib draws them
+        return "open3d" if _offscreen_probe() == "gpu" else "matplotlib"
     if renderer == "open3d" and not offscreen_available():
         raise RuntimeError("renderer='open3d' needs Open3D's OffscreenRenderer, which does not work here (no Vulkan "
                            "driver: on Debian, apt-get install libvulkan1 mesa-vulkan-drivers); use "
@@ -337,49 +364,101 @@ def _pick_renderer(renderer):
     return renderer
 
 
-def _render_open3d(pts, colours, meshes, mesh_colours, boxes, box_colours, basis, extent, *, width, height,
-                   point_size):
-    """An (H, W, 3) uint8 image of the scene in the orthographic view `basis` over `extent`."""
+def _square(extent):
+    """`extent` grown to a square about its centre (the renderer's images are square)."""
+    u0, u1, v0, v1 = extent
+    half = 0.5 * max(u1 - u0, v1 - v0)
+    cu, cv = 0.5 * (u0 + u1), 0.5 * (v0 + v1)
+    return (cu - half, cu + half, cv - half, cv + half)
+
+
+def _render_views(path_in: str, path_out: str) -> None:
+    """Child-process side of `_render_open3d`: one renderer, the geometry added once, one image per view."""
     import open3d as o3d
 
     rendering = o3d.visualization.rendering
-    right, up, toward = basis
-    r = rendering.OffscreenRenderer(int(width), int(height))
+    with np.load(path_in) as z:
+        d = {k: z[k] for k in z.files}
+    size = int(d["size"])
+    r = rendering.OffscreenRenderer(size, size)
     r.scene.set_background([1.0, 1.0, 1.0, 1.0])
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
-    pcd.colors = o3d.utility.Vector3dVector(np.clip(colours, 0, 1).astype(np.float64))
+    r.scene.view.set_post_processing(False)     # no tone mapping: white stays white, colours stay ours
+    r.scene.scene.set_sun_light([-0.35, 0.25, -0.9], [1.0, 1.0, 1.0], 90000)
+    r.scene.scene.enable_sun_light(True)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(d["points"].astype(np.float64)))
+    pcd.colors = o3d.utility.Vector3dVector(np.clip(d["colours"], 0, 1).astype(np.float64))
     mat = rendering.MaterialRecord()
     mat.shader = "defaultUnlit"
-    mat.point_size = float(point_size)
+    mat.point_size = float(d["point_size"])
     r.scene.add_geometry("points", pcd, mat)
-    for k, (mesh, colour) in enumerate(zip(meshes, mesh_colours)):
-        if not len(mesh.faces):
-            continue
-        m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(mesh.vertices, np.float64)),
-                                      o3d.utility.Vector3iVector(np.asarray(mesh.faces, np.int32)))
+    vo, fo = d["vertex_offsets"], d["face_offsets"]
+    for k in range(len(vo) - 1):
+        v, f = d["vertices"][vo[k]:vo[k + 1]], d["faces"][fo[k]:fo[k + 1]]
+        m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v.astype(np.float64)),
+                                      o3d.utility.Vector3iVector(f.astype(np.int32)))
         m.compute_vertex_normals()
         mm = rendering.MaterialRecord()
         mm.shader = "defaultLitTransparency"
-        mm.base_color = [float(colour[0]), float(colour[1]), float(colour[2]), _MESH_ALPHA]
+        mm.base_color = [*map(float, d["mesh_colours"][k][:3]), _MESH_ALPHA]
         r.scene.add_geometry(f"mesh{k}", m, mm)
-    for k, (corners, colour) in enumerate(zip(boxes, box_colours)):
-        ls = o3d.geometry.LineSet(o3d.utility.Vector3dVector(corners), o3d.utility.Vector2iVector(_BOX_EDGES))
+    for k, (corners, colour) in enumerate(zip(d["boxes"], d["box_colours"])):
+        ls = o3d.geometry.LineSet(o3d.utility.Vector3dVector(corners.astype(np.float64)),
+                                  o3d.utility.Vector2iVector(_BOX_EDGES))
         ls.paint_uniform_color([float(c) for c in colour[:3]])
         lm = rendering.MaterialRecord()
         lm.shader = "unlitLine"
         lm.line_width = 1.5
         r.scene.add_geometry(f"box{k}", ls, lm)
-    everything = np.concatenate([pts] + [np.asarray(m.vertices) for m in meshes] + list(boxes))
-    depth = everything @ toward
-    near_far = float(depth.max() - depth.min()) + 1.0
-    u0, u1, v0, v1 = extent
-    cu, cv = 0.5 * (u0 + u1), 0.5 * (v0 + v1)
-    centre = cu * right + cv * up + float(depth.mean()) * toward
-    eye = centre + near_far * toward
-    cam = r.scene.camera
-    cam.look_at(centre, eye, up)
-    cam.set_projection(rendering.Camera.Projection.Ortho, u0 - cu, u1 - cu, v0 - cv, v1 - cv, 0.01, 3 * near_far)
-    return np.asarray(r.render_to_image())
+    everything = np.concatenate([d["points"], d["vertices"], d["boxes"].reshape(-1, 3)])
+    images = []
+    for (right, up, toward), extent in zip(d["bases"], d["extents"]):
+        depth = everything @ toward
+        span = float(depth.max() - depth.min()) + 1.0
+        u0, u1, v0, v1 = extent
+        cu, cv = 0.5 * (u0 + u1), 0.5 * (v0 + v1)
+        centre = cu * right + cv * up + float(depth.mean()) * toward
+        r.scene.camera.look_at(centre, centre + span * toward, up)
+        r.scene.camera.set_projection(rendering.Camera.Projection.Ortho, u0 - cu, u1 - cu, v0 - cv, v1 - cv,
+                                      0.01, 3 * span)
+        images.append(np.asarray(r.render_to_image()))
+    np.savez(path_out, images=np.stack(images))
+
+
+def _render_open3d(pts, colours, meshes, mesh_colours, boxes, box_colours, views, *, size=800, point_size=2.0,
+                   timeout=120.0):
+    """(V, size, size, 3) uint8 images of the scene, one per (basis, square extent) of `views`.
+
+    Filament runs in a child process: a driver problem (it may crash or hang a process, as on
+    degenerate geometry) then costs that process only, and reads as a RuntimeError here.
+    """
+    import subprocess
+    import sys
+    import tempfile
+
+    meshes = [m for m in meshes if len(m.faces)]
+    with tempfile.TemporaryDirectory(prefix="efem-np-render-") as tmp:
+        src, dst = os.path.join(tmp, "in.npz"), os.path.join(tmp, "out.npz")
+        vs = [np.asarray(m.vertices, np.float32).reshape(-1, 3) for m in meshes]
+        fs = [np.asarray(m.faces, np.int32).reshape(-1, 3) for m in meshes]
+        np.savez(src, points=np.asarray(pts, np.float32), colours=np.asarray(colours, np.float32),
+                 vertices=np.concatenate(vs) if vs else np.zeros((0, 3), np.float32),
+                 faces=np.concatenate(fs) if fs else np.zeros((0, 3), np.int32),
+                 vertex_offsets=np.cumsum([0] + [len(v) for v in vs]), face_offsets=np.cumsum([0] + [len(f) for f in fs]),
+                 mesh_colours=np.asarray(mesh_colours[:len(meshes)], np.float64).reshape(-1, 3),
+                 boxes=np.asarray(boxes, np.float64).reshape(-1, 8, 3),
+                 box_colours=np.asarray(box_colours, np.float64).reshape(-1, 3),
+                 bases=np.array([np.stack(b) for b, _ in views]), extents=np.array([e for _, e in views]),
+                 size=int(size), point_size=float(point_size))
+        code = f"from efem_np.viz import _render_views; _render_views({src!r}, {dst!r})"
+        try:
+            done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise RuntimeError(f"Open3D's OffscreenRenderer did not finish within {timeout:.0f} s") from None
+        if done.returncode != 0 or not os.path.exists(dst):
+            tail = " ".join(done.stderr.strip().splitlines()[-2:]) or f"exit code {done.returncode}"
+            raise RuntimeError(f"Open3D's OffscreenRenderer failed: {tail}")
+        with np.load(dst) as z:
+            return z["images"]
 
 
 # -- segmentations ---------------------------------------------------------------------------------------
@@ -502,35 +581,48 @@ def plot_segmentation(seg, points=None, *, views=("oblique", "top"), meshes: boo
     pal = _palette()
     inst_colours = [pal[i % len(pal)] for i in range(k)]
     draw_meshes = list(mesh_list) if (meshes and mesh_list) else []
+    # a result without box sizes (a dict without bbox_extents) gets no boxes (and a degenerate
+    # line set crashes Filament)
+    has_box = (extents.max(axis=1) > 0) if boxes else np.zeros(k, bool)
     box_corners = _instance_boxes(rots, trans, extents, mesh_list, masks, np.where(finite[:, None], pts, 0.0)) \
-        if boxes and k else np.zeros((0, 8, 3))
-    extent_pts = np.concatenate([p] + [np.asarray(m.vertices) for m in draw_meshes] + list(box_corners)) \
+        if k else np.zeros((0, 8, 3))
+    shown_boxes = box_corners[has_box]
+    box_colours = [c for c, ok in zip(inst_colours, has_box) if ok]
+    extent_pts = np.concatenate([p] + [np.asarray(m.vertices) for m in draw_meshes] + list(shown_boxes)) \
         if len(p) or draw_meshes else p
 
     fig = _figure(figsize or (6.0 * len(named), 6.0), dpi)
     size = point_size
+    axes, bases = [], []
     for i, (name, (az, el)) in enumerate(named):
-        ax = fig.add_subplot(1, len(named), i + 1)
-        basis = _basis(az, el)
-        extent = _frame(ax, extent_pts, basis)
-        if engine == "open3d":
-            width = 800
-            height = max(1, int(round(width * (extent[3] - extent[2]) / max(extent[1] - extent[0], 1e-9))))
-            img = _render_open3d(p, colours, draw_meshes, inst_colours, box_corners, inst_colours, basis, extent,
-                                 width=width, height=height, point_size=size or 2.0)
-            ax.imshow(img, extent=extent, origin="upper", interpolation="antialiased")
+        axes.append(fig.add_subplot(1, len(named), i + 1))
+        bases.append(_basis(az, el))
+    images = None
+    if engine == "open3d":
+        squares = [_square(_frame(ax, extent_pts, b)) for ax, b in zip(axes, bases)]
+        try:
+            images = _render_open3d(p, colours, draw_meshes, inst_colours, shown_boxes, box_colours,
+                                    list(zip(bases, squares)), point_size=size or 2.0)
+        except RuntimeError as exc:
+            if renderer == "open3d":
+                raise
+            warnings.warn(f"plot_segmentation: {exc}; drawn with matplotlib instead", RuntimeWarning, stacklevel=2)
+    for i, ((name, _), ax, basis) in enumerate(zip(named, axes, bases)):
+        _frame(ax, extent_pts, basis)
+        if images is not None:
+            ax.imshow(images[i], extent=squares[i], origin="upper", interpolation="antialiased")
             _frame(ax, extent_pts, basis)
         else:
             _draw_points(ax, p, colours, basis, size or _point_size(len(p), len(named)),
                          background=labels[rows] < 0)
             for m, c in zip(draw_meshes, inst_colours):
                 _draw_mesh(ax, m, basis, c, max_faces=max_faces)
-            for corners, c in zip(box_corners, inst_colours):
+            for corners, c in zip(shown_boxes, box_colours):
                 _draw_box(ax, corners, basis, c)
         if scores and k:
             right, up, toward = basis
             for j in range(k):
-                anchor = box_corners[j] if len(box_corners) else pts[masks[j] & finite]
+                anchor = box_corners[j] if has_box[j] else pts[masks[j] & finite]
                 if not len(anchor):
                     continue
                 u, v = anchor @ right, anchor @ up

@@ -289,3 +289,34 @@ def test_large_meshes_are_simplified_for_the_picture_not_thinned():
     assert 1000 < len(f) <= 2000
     np.testing.assert_allclose(np.linalg.norm(v, axis=1), 0.05, rtol=0.02)   # still the sphere, closed
     assert trimesh.Trimesh(v, f, process=True).is_watertight
+
+
+def test_a_failing_open3d_render_falls_back_to_matplotlib(traced, monkeypatch):
+    seg, _ = traced
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("Open3D's OffscreenRenderer failed: simulated")
+
+    monkeypatch.setattr(viz, "_offscreen_probe", lambda: "gpu")
+    monkeypatch.setattr(viz, "_render_open3d", broken)
+    monkeypatch.delenv("EFEM_NP_RENDERER", raising=False)
+    with pytest.warns(RuntimeWarning, match="simulated; drawn with matplotlib instead"):
+        fig = viz.plot_segmentation(seg, views="top")
+    assert fig.axes[0].collections                                   # the matplotlib scatter
+    with pytest.raises(RuntimeError, match="simulated"):
+        viz.plot_segmentation(seg, views="top", renderer="open3d")
+    monkeypatch.setattr(viz, "_offscreen_probe", lambda: "software")
+    assert viz._pick_renderer("auto") == "matplotlib"               # a CPU Vulkan driver is too slow for auto
+
+
+@pytest.mark.skipif(viz._offscreen_probe() != "gpu", reason="Open3D's OffscreenRenderer has no GPU Vulkan driver here "
+                                                              "(software rendering takes minutes), so matplotlib is what runs")
+def test_open3d_renderer_draws_the_scene(traced, tmp_path):
+    seg, _ = traced
+    fig = viz.plot_segmentation(seg, views=("top", "oblique"), renderer="open3d", max_points=5000,
+                                path=tmp_path / "o3d.png")
+    for ax in fig.axes:
+        (img,) = ax.images
+        a = img.get_array()
+        assert a.shape[0] == a.shape[1] == 800 and a.std() > 1           # square, not blank
+    _png(tmp_path / "o3d.png")
