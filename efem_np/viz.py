@@ -864,8 +864,8 @@ def _observing(recorder: _Recorder):
             recorder.on_init(scene, pool)
         return pool
 
-    def e_step(scene, prior, pool, latent, samples, cfg, step, unavailable=None):
-        out = orig["e_step"](scene, prior, pool, latent, samples, cfg, step, unavailable)
+    def e_step(scene, prior, pool, latent, samples, cfg, step, unavailable=None, **kwargs):
+        out = orig["e_step"](scene, prior, pool, latent, samples, cfg, step, unavailable, **kwargs)
         if threading.get_ident() == owner:
             recorder.on_estep(out, step)
         return out

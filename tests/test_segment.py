@@ -182,10 +182,12 @@ def test_zero_phase_two_and_one_episode_settings_run(prior, scene):
 
 def test_coarse_early_steps_find_the_same_spheres(prior, scene, seg):
     pts, nrm, inst = scene
+    faithful = efem_np.segment(pts, nrm, priors=(prior,), preset={**FAST, "coarse_steps": 0}, seed=0)
     # a share of 1 is the faithful method exactly
     whole = efem_np.segment(pts, nrm, priors=(prior,), preset={**FAST, "coarse_steps": 5, "coarse_fraction": 1.0},
                             seed=0)
-    assert np.array_equal(whole.masks, seg.masks) and np.array_equal(whole.scores, seg.scores)
+    assert np.array_equal(whole.masks, faithful.masks) and np.array_equal(whole.scores, faithful.scores)
+    seg = faithful
     coarse = efem_np.segment(pts, nrm, priors=(prior,), preset={**FAST, "coarse_steps": 5, "coarse_fraction": 0.3},
                              seed=0)
     assert ap50(inst, coarse.masks, coarse.scores) == 1.0

@@ -79,14 +79,15 @@ def stationary_score(pool: Pool, samples: np.ndarray, cfg: SolverConfig) -> np.n
 
 
 def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: SolverConfig, step: int,
-           unavailable: np.ndarray | None = None) -> Pool:
+           unavailable: np.ndarray | None = None, *, last_step: int | None = None) -> Pool:
     """The pool after the E-step of global `step`, for the new `latent` and M-step `samples`.
 
     The returned pool's support is the new neighbourhood, with W, sdf, deg, inlier counts and S1.
     In the first ``cfg.coarse_steps`` steps the neighbourhood holds only the scene's fixed subset
-    of share ``cfg.coarse_fraction``, and the inlier counts are scaled to the whole scene.
+    of share ``cfg.coarse_fraction``, and the inlier counts are scaled to the whole scene; never in
+    `last_step`, the solve's final step, whose neighbourhoods make the output masks.
     """
-    coarse = step < cfg.coarse_steps and cfg.coarse_fraction < 1.0
+    coarse = step < cfg.coarse_steps and cfg.coarse_fraction < 1.0 and (last_step is None or step < last_step)
     exclude = unavailable
     if coarse:
         outside = scene.outside_subset(cfg.coarse_fraction)

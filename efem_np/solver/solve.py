@@ -112,11 +112,11 @@ def _codebook(prior) -> dict:
     return prepare_codebook(cb)
 
 
-def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer) -> Pool:
+def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_step) -> Pool:
     with timer("encode"):
         latent = encode_pool(prior, scene.points, samples)
     with timer("estep"):
-        return e_step(scene, prior, pool, latent, samples, cfg, step, unavailable)
+        return e_step(scene, prior, pool, latent, samples, cfg, step, unavailable, last_step=last_step)
 
 
 def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, progress: bool = False) -> SolverResult:
@@ -178,7 +178,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
                         continue
                     with timer("mstep"):
                         samples = sample_independent(pools[i], prior.n_points, cfg.background_omega, rng)
-                    pool = _estimate(scene, prior, pools[i], samples, cfg, step, unavailable, timer)
+                    pool = _estimate(scene, prior, pools[i], samples, cfg, step, unavailable, timer, p1 + p2 - 1)
                     with timer("removal"):
                         pool = pool.take(remove_small(pool, cfg.min_proposal_size))
                         if len(pool) > 1:
@@ -202,7 +202,8 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
                                            joint.joint_omega, rng)
                 for i, (prior, cfg) in enumerate(zip(priors, configs)):
                     if len(pools[i]):
-                        pools[i] = _estimate(scene, prior, pools[i], samples[i], cfg, step, unavailable, timer)
+                        pools[i] = _estimate(scene, prior, pools[i], samples[i], cfg, step, unavailable, timer,
+                                             p1 + p2 - 1)
                 with timer("removal"):
                     pools = [p.take(remove_small(p, configs[i].min_proposal_size)) for i, p in enumerate(pools)]
                     pools = _joint_removal(pools, joint, n)
