@@ -315,7 +315,7 @@ DEFAULT_MAX_POINTS = 200_000
 
 
 def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress: bool = False,
-            up_axis: str = "z", max_points: int | None = DEFAULT_MAX_POINTS) -> Segmentation:
+            up_axis: str = "z", max_points: int | None = DEFAULT_MAX_POINTS, callback=None) -> Segmentation:
     """Find every instance of the prior categories in a scene (EFEM, reference §3).
 
     Parameters
@@ -348,6 +348,11 @@ def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress
         in each proposal's neighbourhood, so this bounds time and memory on dense scans (a
         1M-point scan); the authors' scenes hold 30–130k points and are solved as they are.
         ``min_proposal_size`` is scaled by the downsampling ratio. None: never downsample.
+    callback : callable, optional
+        Watches the EM solve (`efem_np.solver.solve.solve`): called with each event (initial
+        proposals, E-steps, removals, rejections, acceptance) and the live proposal pools, in the
+        solver's point order, which is the lexicographic order of the finite input points (and
+        normals); read only.
 
     Returns
     -------
@@ -410,7 +415,7 @@ def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress
         configs = [c.replace(min_proposal_size=max(1, int(round(c.min_proposal_size * ratio)))) for c in configs]
     t_prepare = time.perf_counter() - start
 
-    result = solve(solve_pts, solve_nrm, prior_objs, configs, up=up, rng=rng, progress=progress)
+    result = solve(solve_pts, solve_nrm, prior_objs, configs, up=up, rng=rng, progress=progress, callback=callback)
 
     k = len(result.scores)
     # Most confident first; ties keep the acceptance order (stable sort).

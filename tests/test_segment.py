@@ -251,3 +251,20 @@ def test_a_dense_scene_is_solved_downsampled_and_every_point_labelled(prior, sce
     assert np.linalg.norm(thin[nearest] - pts, axis=1).max() < 0.05
     with pytest.raises(ValueError, match="`max_points`"):
         efem_np.segment(pts, nrm, priors=(prior,), preset=FAST, max_points=10)
+
+
+def test_callback_sees_every_stage_and_changes_nothing(prior, scene, seg):
+    pts, nrm, _ = scene
+    events = []
+
+    def watch(event, *, scene, episode, step, pools=None, accepted=None):
+        events.append((event, step, None if pools is None else sum(len(p) for p in pools)))
+        assert len(scene) == len(pts)
+
+    watched = efem_np.segment(pts, nrm, priors=(prior,), preset=FAST, seed=0, callback=watch)
+    assert np.array_equal(watched.masks, seg.masks) and np.array_equal(watched.scores, seg.scores)
+    names = [e[0] for e in events]
+    assert names[0] == "init" and names[-1] == "accept" and names.count("reject") == 2
+    cfg = load_preset("mug", FAST)
+    assert names.count("estep") == names.count("removal") == cfg.phase1_steps + cfg.phase2_steps
+    assert events[0][2] == 60                             # the initial proposals

@@ -119,7 +119,8 @@ def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_s
         return e_step(scene, prior, pool, latent, samples, cfg, step, unavailable, last_step=last_step)
 
 
-def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, progress: bool = False) -> SolverResult:
+def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, progress: bool = False,
+          callback=None) -> SolverResult:
     """Run EFEM on one scene.
 
     Parameters
@@ -135,6 +136,15 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
     rng : np.random.Generator
     progress : bool
         A tqdm bar on stderr over the EM steps.
+    callback : callable, optional
+        Watches the solve (e.g. to draw the proposals at chosen steps): called as
+        ``callback(event, scene=..., episode=..., step=..., pools=...)`` with `event` one of
+        ``"init"`` (the initial proposals), ``"estep"`` (after an E-step, before removal: per
+        prior in phase 1, once for all in phase 2), ``"removal"`` (after a step's removals), ``"reject"`` (after a
+        rejection stage) and ``"accept"`` (``accepted``: the episode's instances as dicts, instead of
+        `pools`). `pools` is a list with one `Pool` per prior, in scene indices (this solve's point
+        order). The callback must only read: it sees the solver's live state, and a random draw or
+        a change would alter the result.
 
     Returns
     -------
@@ -151,6 +161,11 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
     codebooks = [_codebook(p) for p in priors]
     joint: SolverConfig = configs[0]
     p1, p2 = joint.phase1_steps, joint.phase2_steps
+
+    def notify(event, **info):
+        if callback is not None:
+            callback(event, scene=scene, **info)
+
     result = SolverResult()
     accepted = []
     assigned = np.zeros(n, dtype=bool)
@@ -167,6 +182,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
                     pools.append(init_pool(scene, available, count, cfg.init_radius, cfg.init_crop, rng, i, next_id))
                     next_id += count
             log.debug("episode %d: %s initial proposals", episode, [len(p) for p in pools])
+            notify("init", episode=episode, step=None, pools=list(pools))
 
             ran1 = False
             for step in range(p1):
@@ -179,18 +195,22 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
                     with timer("mstep"):
                         samples = sample_independent(pools[i], prior.n_points, cfg.background_omega, rng)
                     pool = _estimate(scene, prior, pools[i], samples, cfg, step, unavailable, timer, p1 + p2 - 1)
+                    pools[i] = pool
+                    notify("estep", episode=episode, step=step, pools=list(pools))
                     with timer("removal"):
                         pool = pool.take(remove_small(pool, cfg.min_proposal_size))
                         if len(pool) > 1:
                             masks = mask_matrix([pool], cfg.dedup_sdf_th, n)
                             pool = pool.take(duplicate_keep(masks, pool.s1, cfg.dedup_iou))
                     pools[i] = pool
+                notify("removal", episode=episode, step=step, pools=list(pools))
                 result.active_counts.append((step, [len(p) for p in pools]))
                 bar.update(1)
                 bar.set_postfix(active=sum(len(p) for p in pools))
             if ran1:
                 with timer("reject"):
                     pools = _reject(scene, priors, codebooks, pools, configs, rng)
+                notify("reject", episode=episode, step=p1 - 1, pools=list(pools))
 
             ran2 = False
             for step in range(p1, p1 + p2):
@@ -204,16 +224,20 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
                     if len(pools[i]):
                         pools[i] = _estimate(scene, prior, pools[i], samples[i], cfg, step, unavailable, timer,
                                              p1 + p2 - 1)
+                notify("estep", episode=episode, step=step, pools=list(pools))
                 with timer("removal"):
                     pools = [p.take(remove_small(p, configs[i].min_proposal_size)) for i, p in enumerate(pools)]
                     pools = _joint_removal(pools, joint, n)
+                notify("removal", episode=episode, step=step, pools=list(pools))
                 result.active_counts.append((step, [len(p) for p in pools]))
                 bar.update(1)
                 bar.set_postfix(active=sum(len(p) for p in pools))
             if ran2:
                 with timer("reject"):
                     pools = _reject(scene, priors, codebooks, pools, configs, rng)
+                notify("reject", episode=episode, step=p1 + p2 - 1, pools=list(pools))
 
+            first_of_episode = len(accepted)
             with timer("accept"):
                 for pool in pools:
                     if not len(pool) or pool.latent is None or "coverage" not in pool.extra:
@@ -236,6 +260,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
                                              matched=_shape_name(codebooks[pool.prior_index],
                                                                  pool.extra["codebook_index"][k])))
                         assigned[mask] = True
+            notify("accept", episode=episode, step=None, accepted=accepted[first_of_episode:])
     finally:
         bar.close()
 
