@@ -12,7 +12,7 @@ PRIORS = shipped_priors()
 # Minimum occupancy IoU of one held-out generated shape reconstructed from 4 depth views. Set
 # below what each shipped prior measured (weights/TRAINING.md), so a broken prior or a broken
 # inference path fails while retraining noise does not.
-MIN_IOU = {"mug": 0.15}
+MIN_IOU = {"mug": 0.15, "kitchen": 0.15, "chair": 0.15}
 
 
 @pytest.mark.parametrize("name", PRIORS)
