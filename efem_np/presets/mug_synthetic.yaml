@@ -37,9 +37,3 @@ orientation_range: [0.0, 180.0]
 confidence_coverage_th: 0.4
 mesh_resolution: 128
 mesh_coarse: 32
-# Speed (not in the authors' method; see SolverConfig): phase-1 E-steps on a fixed quarter of the
-# points, rejection meshes at 64³. Measured AP-neutral on the development scenes (weights/TRAINING.md);
-# the faithful method is `--set coarse_steps=0 --set reject_mesh_resolution=0`.
-coarse_steps: 15
-coarse_fraction: 0.25
-reject_mesh_resolution: 64
