@@ -38,6 +38,7 @@ the largest peak.
 
     OUT/scenes/<source>/<set>/scene_000.npz (+ .json: how it was made)
     OUT/results/<method>/<source>/<set>/scene_000.result.npz (+ scene_000.json: time, memory, status)
+    OUT/pictures/<source>/<set>.pr.png, <set>.scene_000.efem.png
     OUT/bench.md, OUT/bench.json
 
 A scene whose record matches the requested settings, and a result whose record matches the
@@ -491,8 +492,12 @@ def _empty_prediction(n: int) -> dict:
     return {"masks": np.zeros((0, n), bool), "scores": np.zeros(0, np.float32), "categories": np.zeros(0, str)}
 
 
-def _evaluate_set(bset: BenchSet, scene_paths: list, scene_recs: list, method_recs: list) -> dict:
-    """AP of one method on one set; failed method runs count as scenes with no detections."""
+def _evaluate_set(bset: BenchSet, scene_paths: list, scene_recs: list, method_recs: list, *,
+                  curves: bool = False) -> dict:
+    """AP of one method on one set; failed method runs count as scenes with no detections.
+
+    With `curves`, the whole `efem_np.evaluate.evaluate` result, precision-recall points included.
+    """
     from .evaluate import evaluate
     from .io import read_result, read_scene
 
@@ -512,8 +517,48 @@ def _evaluate_set(bset: BenchSet, scene_paths: list, scene_recs: list, method_re
         preds.append(_empty_prediction(len(scene["points"])))
     if not scenes:
         return {"ap": math.nan, "ap50": math.nan, "ap25": math.nan}
-    res = evaluate(scenes, preds, class_agnostic=bset.class_agnostic)
-    return {"ap": res["ap"], "ap50": res["ap50"], "ap25": res["ap25"]}
+    res = evaluate(scenes, preds, class_agnostic=bset.class_agnostic, curves=curves)
+    return res if curves else {"ap": res["ap"], "ap50": res["ap50"], "ap25": res["ap25"]}
+
+
+def _set_pictures(out: pathlib.Path, bset: BenchSet, paths: list, scene_recs: list, method_recs: dict) -> list:
+    """Write a set's pictures under ``OUT/pictures/<source>/``; return the paths written or kept.
+
+    ``<set>.pr.png``: the precision-recall curves at IoU 0.5 of every method that ran, on the
+    set's scenes; ``<set>.<scene>.efem.png``: EFEM's result on the set's first scene (points by
+    instance, oriented boxes, confidences; result files hold no meshes). A picture newer than
+    every result it shows is kept, so a resumed run redraws only what changed.
+    """
+    from . import viz
+
+    folder = out / "pictures" / bset.source
+    ran = {m: recs for m, recs in method_recs.items()
+           if any(r.get("status") == "ok" for r in recs)}
+    if not ran:
+        return []
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+
+    def stale(picture, recs):
+        results = [pathlib.Path(r["result"]) for r in recs if r.get("status") == "ok"]
+        return not picture.is_file() or any(r.stat().st_mtime > picture.stat().st_mtime for r in results)
+
+    pr = folder / f"{bset.name}.pr.png"
+    if stale(pr, [r for recs in ran.values() for r in recs]):
+        evals = {_LABELS[m]: _evaluate_set(bset, paths, scene_recs, [dict(r) for r in recs], curves=True)
+                 for m, recs in ran.items()}
+        viz.plot_pr_curves(evals, iou=0.5, path=pr, title=f"{bset.source}/{bset.name}, IoU 0.5")
+    written.append(pr)
+    first = [(p, s, r) for p, s, r in zip(paths, scene_recs, method_recs.get("efem", []))
+             if s.get("status") == "ok" and r.get("status") == "ok"]
+    if first:
+        path, _, rec = first[0]
+        picture = folder / f"{bset.name}.{path.stem}.efem.png"
+        if stale(picture, [rec]):
+            viz.plot_segmentation(rec["result"], str(path), views=("oblique",), path=picture,
+                                  title=f"{bset.source}/{bset.name}/{path.stem}: EFEM")
+        written.append(picture)
+    return written
 
 
 def _row(bset: BenchSet, method: str, label: str, scene_paths, scene_recs, method_recs, prior_note: str) -> dict:
@@ -580,7 +625,7 @@ def _plan(out: pathlib.Path, sets, n: int, seed: int, quick: bool, meshes) -> li
 
 def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, methods=METHODS,
                meshes="auto", dev_scenes="auto", seed: int = 0, priors=None, efem_settings=None, timeout=None,
-               progress: bool = False, readme=None) -> dict:
+               progress: bool = False, readme=None, pictures: bool = True) -> dict:
     """`run_suite`, returning the whole report (what bench.json holds)."""
     from tqdm import tqdm
 
@@ -590,6 +635,8 @@ def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, 
     if out.exists() and not out.is_dir():
         raise ValueError(f"The parameter `out` must be a folder; {str(out)!r} is a file")
     methods = check_methods(methods)
+    if not isinstance(pictures, (bool, np.bool_)):
+        raise TypeError(f"The parameter `pictures` must be a bool; got {type(pictures).__name__}")
     seed = _check_int(seed, "seed", 0, 1_000_000)
     n = _check_int(DEFAULT_SCENES_PER_SETUP if scenes_per_setup is None and not quick else
                    (1 if scenes_per_setup is None else scenes_per_setup), "scenes_per_setup", 1, 1000)
@@ -645,7 +692,7 @@ def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, 
 
     total = sum(len(items) for _, items in plan) * (1 + len(methods))
     counts = {"scenes_made": 0, "scenes_reused": 0, "runs": 0, "runs_reused": 0, "failed": 0}
-    rows, scene_log = [], []
+    rows, scene_log, picture_paths = [], [], []
     bar = tqdm(total=total, desc="bench", disable=not progress, unit="job")
     try:
         for bset, items in plan:
@@ -657,6 +704,7 @@ def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, 
                 scene_recs.append(rec)
                 bar.update(1)
             paths = [p for p, _ in items]
+            set_recs = {}
             for method in methods:
                 spec_name, _, sha, note = (None, None, None, "") if method != "efem" else prior_info[bset.category]
                 label = _LABELS[method] + (f" ({spec_name})" if method == "efem" and spec_name else "")
@@ -688,12 +736,19 @@ def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, 
                     mrecs.append(rec)
                     bar.update(1)
                 rows.append(_row(bset, method, label, paths, scene_recs, mrecs, note))
+                set_recs[method] = mrecs
                 for path, srec, mrec in zip(paths, scene_recs, mrecs):
                     scene_log.append({"source": bset.source, "set": bset.name, "scene": str(path), "method": method,
                                       **{k: srec.get(k) for k in ("n_points", "n_objects")},
                                       **{k: mrec.get(k) for k in ("status", "seconds", "cpu_seconds", "peak_rss_mib",
                                                                   "import_rss_mib", "n_instances", "error",
                                                                   "skipped", "date", "load_average")}})
+            if pictures:
+                bar.set_postfix_str(f"{bset.source}/{bset.name} pictures", refresh=False)
+                try:
+                    picture_paths += _set_pictures(out, bset, paths, scene_recs, set_recs)
+                except Exception as exc:  # a picture is never worth the table
+                    notes.append(f"pictures of {bset.source}/{bset.name} failed: {_error_text(exc)}")
     finally:
         bar.close()
 
@@ -708,7 +763,8 @@ def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, 
                            "efem_preset_overrides": preset, "timeout": timeout,
                            "priors": {c: {"prior": v[0], "path": v[1], "sha256": v[2], "note": v[3]}
                                       for c, v in prior_info.items()} if "efem" in methods else {}},
-              "notes": notes, "counts": counts, "rows": rows, "means": _means(rows), "scenes": scene_log}
+              "notes": notes, "counts": counts, "pictures": [str(p) for p in picture_paths], "rows": rows,
+              "means": _means(rows), "scenes": scene_log}
     out.mkdir(parents=True, exist_ok=True)
     _write_json(out / "bench.json", report)
     from .io import atomic_write
@@ -722,7 +778,7 @@ def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, 
 
 def run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, methods=METHODS, meshes="auto",
               dev_scenes="auto", seed: int = 0, priors=None, efem_settings=None, timeout=None,
-              progress: bool = False, readme=None) -> list:
+              progress: bool = False, readme=None, pictures: bool = True) -> list:
     """Run the benchmark suite into `out`, resuming what is already there, and write its table.
 
     Parameters
@@ -763,6 +819,10 @@ def run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, m
     readme : path-like, optional
         Also write the table into this file between the lines ``README_BEGIN`` and
         ``README_END`` (see `update_readme`).
+    pictures : bool
+        Also draw, per set, the precision-recall curves of the methods and EFEM's result on the
+        first scene, under ``OUT/pictures/<source>/`` (see `_set_pictures`; ``bench.json`` lists
+        them). A failed picture is a note, never a failed run.
 
     Returns
     -------
@@ -781,7 +841,7 @@ def run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, m
     """
     return _run_suite(out, quick=quick, scenes_per_setup=scenes_per_setup, setups=setups, methods=methods,
                       meshes=meshes, dev_scenes=dev_scenes, seed=seed, priors=priors, efem_settings=efem_settings,
-                      timeout=timeout, progress=progress, readme=readme)["rows"]
+                      timeout=timeout, progress=progress, readme=readme, pictures=pictures)["rows"]
 
 
 def _means(rows: list) -> list:

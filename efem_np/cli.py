@@ -603,6 +603,9 @@ def _add_bench(subparsers) -> None:
     p.add_argument("--timeout", type=float, metavar="SECONDS", help="a method taking longer on one scene fails it")
     p.add_argument("--readme", metavar="FILE", help="also write the tables into FILE between the lines "
                                                     "'<!-- efem-np bench: begin -->' and '<!-- efem-np bench: end -->'")
+    p.add_argument("--no-pictures", action="store_true",
+                   help="skip the pictures (per set: PR curves of the methods and EFEM on the first scene, "
+                        "under OUT/pictures)")
     p.add_argument("--list", action="store_true", help="list the sets that would run, and exit")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_bench)
@@ -654,7 +657,7 @@ def _cmd_bench(args) -> int:
     report = bench._run_suite(args.out, quick=args.quick, scenes_per_setup=args.scenes_per_setup, setups=args.setups,
                               methods=methods, meshes=meshes, dev_scenes=dev, seed=args.seed, priors=priors or None,
                               efem_settings=settings or None, timeout=args.timeout, progress=not args.quiet,
-                              readme=args.readme)
+                              readme=args.readme, pictures=not args.no_pictures)
     for note in report["notes"]:
         print(f"{PROG} bench: {note}", file=sys.stderr)
     print((Path(args.out) / "bench.md").read_text(encoding="utf-8"))
@@ -662,7 +665,8 @@ def _cmd_bench(args) -> int:
     n = len(report["rows"])
     print(f"wrote {Path(args.out) / 'bench.md'} and bench.json: {n} row{'s' if n != 1 else ''}; "
           f"scenes made {c['scenes_made']}, reused {c['scenes_reused']}; method runs {c['runs']}, "
-          f"reused {c['runs_reused']}, failed {c['failed']}")
+          f"reused {c['runs_reused']}, failed {c['failed']}"
+          + (f"; pictures in {Path(args.out) / 'pictures'}" if report["pictures"] else ""))
     return 0
 
 

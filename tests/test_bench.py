@@ -95,6 +95,14 @@ def test_quick_suite_writes_a_table_and_json(quick):
         assert (folder / "scene_000.result.npz").is_file()
         assert _strict_json(folder / "scene_000.json")["status"] == "ok"
 
+    # the pictures: PR curves of both methods, and EFEM's result on the scene
+    pictures = out / "pictures" / "generated"
+    expected = [pictures / "mug_z.pr.png"] + ([pictures / "mug_z.scene_000.efem.png"] if HAS_MUG else [])
+    assert sorted(report["pictures"]) == sorted(str(p) for p in expected)
+    for picture in expected:
+        assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and picture.stat().st_size > 5_000
+    assert "pictures in" in stdout and not report["notes"]
+
 
 def test_rerun_skips_finished_work(quick, tmp_path):
     out = _copy(quick, tmp_path)
@@ -104,6 +112,9 @@ def test_rerun_skips_finished_work(quick, tmp_path):
     report = _strict_json(out / "bench.json")
     assert report["counts"] == {"scenes_made": 0, "scenes_reused": 1, "runs": 0, "runs_reused": 2 if HAS_MUG else 1,
                                 "failed": 0}
+    # pictures newer than their results are kept, not redrawn
+    pr = out / "pictures" / "generated" / "mug_z.pr.png"
+    assert pr.stat().st_mtime_ns == (quick[0] / "pictures" / "generated" / "mug_z.pr.png").stat().st_mtime_ns
     before = _strict_json(quick[0] / "bench.json")
     for method in ("dbscan", "efem"):
         assert _row(report, method)["ap"] == _row(before, method)["ap"]
