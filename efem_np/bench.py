@@ -70,7 +70,7 @@ from dataclasses import asdict
 import numpy as np
 
 __all__ = ["SUITE", "QUICK_SUITE", "QUICK_SCENE", "QUICK_EFEM", "METHODS", "PRIOR_FOR", "SCENE_SEED",
-           "DEFAULT_SCENES_PER_SETUP", "BenchSet", "suite_sets", "run_suite", "format_markdown",
+           "DEFAULT_SCENES_PER_SETUP", "PAPER_EFEM", "BenchSet", "suite_sets", "run_suite", "format_markdown",
            "update_readme", "machine_info", "default_meshes_dir", "default_dev_scenes_dir"]
 
 SUITE = (("mug", "z"), ("mug", "so3"), ("mug", "pile"), ("mug", "tree"), ("mug", "box"), ("mug", "shelf"),
@@ -911,6 +911,41 @@ def _header(report: dict) -> list:
     return lines
 
 
+PAPER_EFEM = {("mug", "z"): (78.4, 99.8), ("mug", "so3"): (79.3, 99.8), ("mug", "pile"): (68.2, 96.8),
+              ("mug", "tree"): (68.8, 99.0), ("mug", "box"): (59.9, 77.0), ("mug", "shelf"): (48.7, 72.4),
+              ("chair", "z"): (93.1, 99.2), ("chair", "so3"): (86.1, 97.4), ("chair", "pile"): (75.3, 88.0),
+              ("kitchen", "z"): (69.4, 83.4), ("kitchen", "so3"): (67.6, 83.1), ("kitchen", "pile"): (60.1, 78.9)}
+"""The paper's EFEM AP / AP50 (%) on its synthetic test scenes (SynMugs, SynChairs, SynKit: its
+compact results tables), per (category, setup)."""
+
+
+def _paper_table(report: dict) -> list:
+    """Lines of the AP / AP50 comparison with the paper's figures, for the sets the paper has."""
+    rows = {(r["source"], r["category"], r["setup"], r["method"]): r for r in report["rows"]}
+    if not any(k[0] in ("meshes", "generated") and k[3] == "efem" and k[1:3] in PAPER_EFEM
+               and rows[k]["ap"] is not None for k in rows):
+        return []
+
+    def cell(source, cat, setup, method):
+        r = rows.get((source, cat, setup, method))
+        if r is None or r["ap"] is None or r["status"] in ("failed", "no prior", "no scenes"):
+            return "-"
+        return f"{100 * r['ap']:.1f} / {100 * r['ap50']:.1f}"
+
+    lines = ["### Against the paper", "",
+             "AP / AP50 in %. The paper's EFEM figures are on its synthetic test scenes of ShapeNet objects "
+             "(SynMugs, SynChairs, SynKit); efem_np's are on this suite's scenes of the same setup.", "",
+             "| set | paper EFEM | EFEM, real meshes | EFEM, generated shapes | DBSCAN, real meshes |",
+             "|---|---|---|---|---|"]
+    for (cat, setup), (ap, ap50) in PAPER_EFEM.items():
+        ours = [cell(src, cat, setup, m) for src, m in (("meshes", "efem"), ("generated", "efem"),
+                                                         ("meshes", "dbscan"))]
+        if all(c == "-" for c in ours):
+            continue
+        lines.append(f"| {cat}_{setup} | {ap:.1f} / {ap50:.1f} | " + " | ".join(ours) + " |")
+    return lines + [""]
+
+
 def format_markdown(report: dict, *, title: bool = True) -> str:
     """The markdown tables of a report (``bench.json``): one section per source of scenes.
 
@@ -953,7 +988,7 @@ def format_markdown(report: dict, *, title: bool = True) -> str:
                 lines.append(f"| mean | | | {_LABELS[mean['method']]} | {_num(mean['ap'])} | {_num(mean['ap50'])} | "
                              f"{_num(mean['ap25'])} | | | {of} |")
         lines.append("")
-    return "\n".join(lines)
+    return "\n".join(lines + _paper_table(report))
 
 
 def update_readme(path, table: str) -> None:

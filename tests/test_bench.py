@@ -193,6 +193,22 @@ def test_means_skip_sets_without_numbers():
     assert means["dbscan"]["sets"] == 0 and means["dbscan"]["ap"] is None
 
 
+def test_paper_table_sets_our_rows_beside_the_papers_figures():
+    def row(source, cat, setup, method, ap, ap50, status="ok"):
+        return {"source": source, "category": cat, "setup": setup, "method": method, "ap": ap, "ap50": ap50,
+                "status": status}
+
+    report = {"rows": [row("meshes", "mug", "pile", "efem", 0.5, 0.75), row("meshes", "mug", "pile", "dbscan", 0.1, 0.2),
+                       row("generated", "mug", "pile", "efem", None, None, "failed"),
+                       row("dev", "mug", "z", "efem", 0.9, 1.0)]}
+    lines = bench._paper_table(report)
+    table = [line for line in lines if line.startswith("| mug")]
+    # only the sets with a real-mesh or generated row; the dev scenes are not the paper's kind of set
+    assert table == ["| mug_pile | 68.2 / 96.8 | 50.0 / 75.0 | - | 10.0 / 20.0 |"]
+    assert bench._paper_table({"rows": [row("meshes", "mug", "pile", "dbscan", 0.1, 0.2)]}) == []
+    assert bench._paper_table({"rows": [row("dev", "mug", "z", "efem", 0.9, 1.0)]}) == []
+
+
 @pytest.mark.parametrize("kwargs, exc, message", [
     ({"methods": "efem,svm"}, ValueError, "`methods`"),
     ({"methods": 3}, TypeError, "`methods`"),
