@@ -29,18 +29,15 @@ Views are ``"oblique"`` (azimuth −60°, elevation 30°), ``"top"``, ``"front"`
 (from +x), or an ``(azimuth, elevation)`` pair in degrees, for a scene with Z up.
 
 `trace_segment` records the solver's intermediate proposal pools (initial crops, E-steps, removals,
-rejection) by observing three functions of `efem_np.solver.solve` while one `segment` call runs: the
-solver has no history hook of its own yet. It does not change the result (same inputs and seed give
-the same `Segmentation`) and it is not thread-safe: trace one segmentation at a time.
+rejection) through `segment`'s read-only ``callback``. It does not change the result (same inputs and
+seed give the same `Segmentation`), and several traces may run at once in different threads.
 """
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import math
 import os
-import threading
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -791,102 +788,64 @@ def _merge(pools, points, min_weight, key, title, episode, step):
 
 
 class _Recorder:
-    """Builds an EMTrace from the solver's calls (see `_observing`)."""
+    """Builds an EMTrace from `efem_np.segment`'s read-only callback events.
+
+    In phase 1 the solver announces ``estep`` once per prior, in prior order, with the whole
+    pool list. Against the previous event's list, the pool of the prior that has just run is new,
+    and so is the pool of the prior before it, which its removal has since replaced: the
+    E-step's output is the new pool of the highest index. In phase 2 one event follows the
+    joint E-step of all priors, and every non-empty pool is new.
+    """
 
     def __init__(self, trace: EMTrace, keep_steps):
         self.trace = trace
         self.keep_steps = set(keep_steps)
         self.episode = -1
-        self.initial = []
+        self.rejections = 0              # rejection stages seen this episode: the first ends phase 1
+        self.previous = []               # the pool list of the previous event
         self.latest = {}                 # prior index -> (step, pool after its latest E-step)
+        self.removed = []                # the pools after the latest removal
 
     def _put(self, pools, key, title, step):
-        """Add the stage, replacing this episode's stage of the same key (the priors arrive one by one)."""
         stage = _merge(pools, self.trace.points, self.trace.min_weight, key, title, self.episode, step)
         stages = self.trace.stages
         if stages and stages[-1].key == key and stages[-1].episode == self.episode:
-            stages[-1] = stage
+            stages[-1] = stage   # phase 1 announces its E-steps prior by prior: keep the fullest
         else:
             stages.append(stage)
 
-    def on_init(self, scene, pool):
-        if self.trace.points is None:
-            self.trace.points = np.array(scene.points, np.float32, copy=True)
-        if pool.prior_index == 0:        # init_pool runs for every prior, in order, at each episode start
-            self.episode += 1
-            self.initial, self.latest = [], {}
-        self.initial.append(pool)
-        self._put(self.initial, "initial", "initial crops", None)
-
-    def on_estep(self, pool, step):
-        self.latest[pool.prior_index] = (step, pool)
-        if step in self.keep_steps:
-            self._put([p for s, p in self.latest.values() if s == step], f"step{step}",
-                      f"step {step + 1}: after the E-step", step)
-
-    def on_reject(self, pools, configs, before: bool, out=None):
-        p1 = int(configs[0].phase1_steps)
-        step = max((s for s, _ in self.latest.values()), default=None)
-        phase = 1 if step is not None and step < p1 else 2
-        if before:
-            shown = None if step is None else step + 1
-            self._put([p for s, p in self.latest.values() if s == step],
-                      "converged" if phase == 1 else "joint converged",
-                      f"converged (step {shown})" if phase == 1 else f"joint phase converged (step {shown})", step)
-            self._put(pools, "deduplicated" if phase == 1 else "joint",
-                      "after removal (small, duplicates)" if phase == 1 else "after joint removal", step)
-        else:
-            self._put(out, "rejected" if phase == 1 else "joint rejected",
-                      "after rejection" if phase == 1 else "after the final rejection", step)
-
-
-_OBSERVED = ("init_pool", "e_step", "_reject")
-_OBSERVE_LOCK = threading.Lock()
-
-
-@contextlib.contextmanager
-def _observing(recorder: _Recorder):
-    """Wrap `init_pool`, `e_step` and `_reject` of `efem_np.solver.solve` for the calling thread."""
-    from .solver import solve as mod
-
-    missing = [n for n in _OBSERVED if not callable(getattr(mod, n, None))]
-    if missing:
-        raise RuntimeError(f"efem_np.viz.trace_segment cannot observe this solver: efem_np.solver.solve has no "
-                           f"{', '.join(missing)} (the solver changed; it needs a history hook)")
-    if not _OBSERVE_LOCK.acquire(blocking=False):
-        raise RuntimeError("efem_np.viz.trace_segment is already tracing a segmentation; trace one at a time")
-    owner = threading.get_ident()
-    orig = {n: getattr(mod, n) for n in _OBSERVED}
-
-    def init_pool(scene, available, count, radius, crop, rng, prior_index, first_id):
-        pool = orig["init_pool"](scene, available, count, radius, crop, rng, prior_index, first_id)
-        if threading.get_ident() == owner:
-            recorder.on_init(scene, pool)
-        return pool
-
-    def e_step(scene, prior, pool, latent, samples, cfg, step, unavailable=None, **kwargs):
-        out = orig["e_step"](scene, prior, pool, latent, samples, cfg, step, unavailable, **kwargs)
-        if threading.get_ident() == owner:
-            recorder.on_estep(out, step)
-        return out
-
-    def _reject(scene, priors, codebooks, pools, configs, rng):
-        mine = threading.get_ident() == owner
-        if mine:
-            recorder.on_reject(pools, configs, before=True)
-        out = orig["_reject"](scene, priors, codebooks, pools, configs, rng)
-        if mine:
-            recorder.on_reject(pools, configs, before=False, out=out)
-        return out
-
-    try:
-        for name, fn in (("init_pool", init_pool), ("e_step", e_step), ("_reject", _reject)):
-            setattr(mod, name, fn)
-        yield
-    finally:
-        for name, fn in orig.items():
-            setattr(mod, name, fn)
-        _OBSERVE_LOCK.release()
+    def __call__(self, event, *, scene, episode, step, pools=None, accepted=None):
+        if event == "init":
+            if self.trace.points is None:
+                self.trace.points = np.array(scene.points, np.float32, copy=True)
+            self.episode, self.rejections, self.latest, self.removed = episode, 0, {}, list(pools)
+            self._put(pools, "initial", "initial crops", None)
+        elif event == "estep":
+            changed = [p for i, p in enumerate(pools)
+                       if len(p) and (i >= len(self.previous) or p is not self.previous[i])]
+            if self.rejections == 0:
+                changed = changed[-1:]
+            for p in changed:
+                self.latest[p.prior_index] = (step, p)
+            if step in self.keep_steps:
+                self._put([p for s, p in self.latest.values() if s == step], f"step{step}",
+                          f"step {step + 1}: after the E-step", step)
+        elif event == "removal":
+            self.removed = list(pools)
+        elif event == "reject":
+            phase1 = self.rejections == 0
+            self.rejections += 1
+            last = max((s for s, _ in self.latest.values()), default=None)
+            shown = None if last is None else last + 1
+            self._put([p for s, p in self.latest.values() if s == last],
+                      "converged" if phase1 else "joint converged",
+                      f"converged (step {shown})" if phase1 else f"joint phase converged (step {shown})", last)
+            self._put(self.removed, "deduplicated" if phase1 else "joint",
+                      "after removal (small, duplicates)" if phase1 else "after joint removal", last)
+            self._put(pools, "rejected" if phase1 else "joint rejected",
+                      "after rejection" if phase1 else "after the final rejection", last)
+        if pools is not None:
+            self.previous = list(pools)
 
 
 def trace_segment(points, normals=None, *, keep_steps=(0,), min_weight: float = 0.5, **segment_kwargs):
@@ -927,8 +886,7 @@ def trace_segment(points, normals=None, *, keep_steps=(0,), min_weight: float = 
         raise TypeError(f"trace_segment got unexpected keyword arguments {sorted(unknown)}; it takes those of "
                         f"efem_np.segment (priors, preset, seed, progress, up_axis)")
     trace = EMTrace(min_weight=float(min_weight))
-    with _observing(_Recorder(trace, steps)):
-        seg = segment(points, normals, **segment_kwargs)
+    seg = segment(points, normals, callback=_Recorder(trace, steps), **segment_kwargs)
     return seg, trace
 
 

@@ -80,11 +80,11 @@ def sphere_surface(n, rng, radius=RADIUS):
     return radius * v
 
 
-def make_sphere_prior(tmp_path, n_codebook=6, n_store=2000, seed=0) -> SphereFitPrior:
+def make_sphere_prior(tmp_path, n_codebook=6, n_store=2000, seed=0, category="sphere") -> SphereFitPrior:
     """A sphere prior with a small codebook of full canonical spheres (as the real codebooks hold
     full training surfaces: ICP matches centroids, so a partial codebook cloud would shift poses)."""
     params = sphere_params(seed)
-    path = save_weights(tmp_path / "sphere.npz", params, SMALL, categories=["sphere"], up_axis="z")
+    path = save_weights(tmp_path / f"{category}.npz", params, SMALL, categories=[category], up_axis="z")
     base = SphereFitPrior(load_weights(path))
     rng = np.random.default_rng(seed)
     clouds = []
@@ -98,9 +98,9 @@ def make_sphere_prior(tmp_path, n_codebook=6, n_store=2000, seed=0) -> SphereFit
           "z_so3_basis": basis.astype(np.float32), "z_so3_proj": proj.astype(np.float32),
           "z_so3_var": var.astype(np.float32),
           "bbox": np.full((n_codebook, 3), RADIUS, np.float32), "bbox_c": np.zeros((n_codebook, 3), np.float32),
-          "pcl": np.stack(clouds).astype(np.float16), "names": np.array([f"sphere{i}" for i in range(n_codebook)]),
-          "meta": {"n_store": n_store, "category": "sphere"}}
-    path = save_weights(tmp_path / "sphere.npz", params, SMALL, categories=["sphere"], up_axis="z",
+          "pcl": np.stack(clouds).astype(np.float16), "names": np.array([f"{category}{i}" for i in range(n_codebook)]),
+          "meta": {"n_store": n_store, "category": category}}
+    path = save_weights(tmp_path / f"{category}.npz", params, SMALL, categories=[category], up_axis="z",
                         extra_arrays=codebook_arrays(cb))
     return SphereFitPrior(load_weights(path))
 

@@ -118,6 +118,21 @@ def test_trace_stages(scene, traced):
     assert (owner >= 0).mean() > 0.5 and owner.max() < len(initial)
 
 
+def test_trace_of_two_priors_keeps_each_priors_e_step(prior, scene, tmp_path):
+    # in phase 1 the solver reports its E-steps prior by prior; the step's stage must hold each
+    # prior's E-step output (before removal: every initial proposal), not a removal's result
+    pts, nrm, _ = scene
+    ball = make_sphere_prior(tmp_path, seed=1, category="ball")
+    seg, trace = viz.trace_segment(pts, nrm, priors=(prior, ball), preset=LIGHT, seed=0, keep_steps=(0, 1))
+    initial, step0 = trace.stage("initial"), trace.stage("step0")
+    np.testing.assert_array_equal(np.bincount(step0.prior_index, minlength=2), [40, 40])
+    np.testing.assert_array_equal(step0.ids, initial.ids)
+    assert set(trace.stage("step1").ids) <= set(step0.ids)
+    assert set(np.unique(trace.stage("converged").prior_index)) <= {0, 1}
+    plain = efem_np.segment(pts, nrm, priors=(prior, ball), preset=LIGHT, seed=0)
+    np.testing.assert_array_equal(seg.masks, plain.masks)
+
+
 def test_stage_owner_takes_the_largest_weight_then_the_first_row():
     st = viz.EMStage("x", "x", 0, 0, np.zeros(2, np.int64), np.arange(2), np.zeros((2, 3)),
                      np.array([0, 3, 5]), np.array([0, 1, 2, 1, 2]), np.array([1.0, 0.6, 0.9, 0.8, 0.9], np.float32))
