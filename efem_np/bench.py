@@ -56,7 +56,6 @@ from __future__ import annotations
 
 import datetime
 import fnmatch
-import hashlib
 import json
 import math
 import os
@@ -68,6 +67,8 @@ import time
 from dataclasses import asdict
 
 import numpy as np
+
+from .io import file_digest
 
 __all__ = ["SUITE", "QUICK_SUITE", "QUICK_SCENE", "QUICK_EFEM", "METHODS", "PRIOR_FOR", "SCENE_SEED",
            "DEFAULT_SCENES_PER_SETUP", "PAPER_EFEM", "BenchSet", "suite_sets", "run_suite", "format_markdown",
@@ -380,14 +381,6 @@ def _normal(data):
     return json.loads(json.dumps(_json_safe(data), sort_keys=True))
 
 
-def _sha1(path: pathlib.Path) -> str:
-    h = hashlib.sha1()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _error_text(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {' '.join(str(exc).split()) or type(exc).__name__}"
 
@@ -429,7 +422,7 @@ def _make_scene(path: pathlib.Path, spec: dict, pools: _MeshPools | None) -> dic
         write_scene(path, scene)
         record = {"status": "ok", "spec": spec, "seconds": time.perf_counter() - t0,
                   "n_points": int(len(scene["points"])), "n_objects": int(len(scene["object_scales"])),
-                  "sha1": _sha1(path)}
+                  "sha1": file_digest(path, "sha1")}
     except Exception as exc:  # noqa: BLE001  (recorded; the suite goes on)
         record = {"status": "failed", "spec": spec, "error": _error_text(exc), "seconds": time.perf_counter() - t0}
     _write_json(record_path, record)
@@ -442,8 +435,8 @@ def _dev_record(path: pathlib.Path) -> dict:
     try:
         scene = read_scene(path)
         return {"status": "ok", "n_points": int(len(scene["points"])),
-                "n_objects": int(len(np.unique(scene["instance"][scene["instance"] >= 0]))), "sha1": _sha1(path),
-                "skipped": True}
+                "n_objects": int(len(np.unique(scene["instance"][scene["instance"] >= 0]))),
+                "sha1": file_digest(path, "sha1"), "skipped": True}
     except Exception as exc:  # noqa: BLE001
         return {"status": "failed", "error": _error_text(exc), "skipped": True}
 

@@ -13,7 +13,7 @@ import os
 import pathlib
 import tempfile
 
-__all__ = ["atomic_write"]
+__all__ = ["atomic_write", "file_digest"]
 
 
 @contextlib.contextmanager
@@ -54,6 +54,21 @@ def atomic_write(path, mode: str = "wb"):
             os.fsync(dfd)
         finally:
             os.close(dfd)
+
+
+def file_digest(path, algorithm: str = "sha256") -> str:
+    """The hex digest of a file's bytes, read in 1 MiB blocks (`hashlib.file_digest` is 3.11+).
+
+    The benchmark keys its reusable results on scene digests, and weight exports record the
+    checkpoint's digest.
+    """
+    import hashlib
+
+    h = hashlib.new(algorithm)
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 # -- scene files and point clouds (the benchmark's scene generator, `segment` and `eval`) ---------

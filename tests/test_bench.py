@@ -70,7 +70,8 @@ def test_quick_suite_writes_a_table_and_json(quick):
     assert machine["cores"] >= 1 and machine["cpu"] and machine["date"][:4].isdigit()
     assert f"{machine['cores']} cores" in md and machine["date"][:10] in md
 
-    cells = {r[3]: r for r in _table_rows(md) if r[0] == "mug_z"}
+    main_table, _, paper = md.partition("### Against the paper")
+    cells = {r[3]: r for r in _table_rows(main_table) if r[0] == "mug_z"}
     assert set(cells) == {"DBSCAN", "EFEM (mug)"}
     db = _row(report, "dbscan")
     assert db["status"] == "ok" and db["scenes"] == 1 and db["objects_per_scene"] == [3, 3]
@@ -84,8 +85,11 @@ def test_quick_suite_writes_a_table_and_json(quick):
         assert ef["status"] == "ok", ef
         assert 0 <= ef["ap"] <= ef["ap50"] <= ef["ap25"] <= 1
         assert ef["median_seconds"] > 0 and ef["peak_rss_mib"] > 10
+        # the paper comparison: its mug z figures beside this generated set's EFEM row
+        assert [r for r in _table_rows(paper) if r[0] == "mug_z"] == [
+            ["mug_z", "78.4 / 99.8", "-", f"{100 * ef['ap']:.1f} / {100 * ef['ap50']:.1f}", "-"]]
     else:
-        assert ef["status"] == "no prior"
+        assert ef["status"] == "no prior" and not paper
 
     # every file of the documented layout is there
     scene = out / "scenes" / "generated" / "mug_z" / "scene_000.npz"

@@ -9,7 +9,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import os
 import pathlib
 import pickle
@@ -21,6 +20,7 @@ import numpy as np
 import torch
 
 from ..config import NetworkConfig
+from ..io import file_digest
 from ..nn.params import parameter_shapes
 from .model import ShapePriorNet
 
@@ -199,14 +199,6 @@ def check_state_dict(sd: Mapping[str, Any], cfg: NetworkConfig) -> None:
         raise ValueError("state dict does not match the inferred network config; " + "; ".join(problems))
 
 
-def _sha256(path: pathlib.Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def _numpy_safe_globals() -> list:
     """NumPy scalars and dtypes, which checkpoints often hold in their metadata (e.g. a metric)."""
     try:
@@ -287,7 +279,7 @@ def convert_checkpoint(ckpt_path, out_path, *, category: str, categories: Sequen
     card = {
         "source": "converted from an authors' EFEM checkpoint (JiahuiLei/EFEM)",
         "source_checkpoint": os.path.basename(str(ckpt_path)),
-        "source_sha256": _sha256(ckpt_path),
+        "source_sha256": file_digest(ckpt_path),
         "source_epoch": epoch,
         "preset": category,
         "converted_by": "tools/convert_efem_checkpoint.py",
