@@ -100,7 +100,10 @@ class SolverConfig:
         back up by 1 / coarse_fraction for the size rule). Early proposals are many and blurry, and
         their neighbourhoods large, so this is where the decoder spends most of its time; W, the
         dedup masks and S1 are all estimated on the same subset, so they stay comparable across
-        proposals. 0 (the default) is the faithful method.
+        proposals. 0 (the default) is the faithful method. With ``coarse_steps=15,
+        coarse_fraction=0.25`` and ``reject_mesh_resolution=64`` a scene takes 2.2-2.5x less time,
+        but on the benchmark's mug z / pile / box sets AP fell by 0.03 and AP50 by 0.05 on average
+        (`tools/compare_bench.py`, README), so the presets leave it off.
     description : str
     """
 
