@@ -935,7 +935,9 @@ def _paper_table(report: dict) -> list:
                                                          ("meshes", "dbscan"))]
         if all(c == "-" for c in ours):
             continue
-        lines.append(f"| {cat}_{setup} | {ap:.1f} / {ap50:.1f} | " + " | ".join(ours) + " |")
+        agnostic = any(r.get("class_agnostic") for k, r in rows.items() if k[1:3] == (cat, setup))
+        lines.append(f"| {cat}_{setup}{' (class-agnostic)' if agnostic else ''} | {ap:.1f} / {ap50:.1f} | "
+                     + " | ".join(ours) + " |")
     return lines + [""]
 
 
