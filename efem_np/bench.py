@@ -485,11 +485,10 @@ def _empty_prediction(n: int) -> dict:
     return {"masks": np.zeros((0, n), bool), "scores": np.zeros(0, np.float32), "categories": np.zeros(0, str)}
 
 
-def _evaluate_set(bset: BenchSet, scene_paths: list, scene_recs: list, method_recs: list, *,
-                  curves: bool = False) -> dict:
-    """AP of one method on one set; failed method runs count as scenes with no detections.
-
-    With `curves`, the whole `efem_np.evaluate.evaluate` result, precision-recall points included.
+def _evaluate_set(bset: BenchSet, scene_paths: list, scene_recs: list, method_recs: list) -> dict:
+    """`efem_np.evaluate.evaluate` of one method on one set, precision-recall points included (the
+    set's row takes its AP numbers, its pictures the curves); failed method runs count as scenes
+    with no detections, and a result file that cannot be read marks its record failed.
     """
     from .evaluate import evaluate
     from .io import read_result, read_scene
@@ -510,11 +509,10 @@ def _evaluate_set(bset: BenchSet, scene_paths: list, scene_recs: list, method_re
         preds.append(_empty_prediction(len(scene["points"])))
     if not scenes:
         return {"ap": math.nan, "ap50": math.nan, "ap25": math.nan}
-    res = evaluate(scenes, preds, class_agnostic=bset.class_agnostic, curves=curves)
-    return res if curves else {"ap": res["ap"], "ap50": res["ap50"], "ap25": res["ap25"]}
+    return evaluate(scenes, preds, class_agnostic=bset.class_agnostic, curves=True)
 
 
-def _set_pictures(out: pathlib.Path, bset: BenchSet, paths: list, scene_recs: list, method_recs: dict) -> list:
+def _set_pictures(out: pathlib.Path, bset: BenchSet, paths: list, method_recs: dict, evaluations: dict) -> list:
     """Write a set's pictures under ``OUT/pictures/<source>/``; return the paths written or kept.
 
     ``<set>.pr.png``: the precision-recall curves at IoU 0.5 of every method that ran, on the
@@ -538,14 +536,12 @@ def _set_pictures(out: pathlib.Path, bset: BenchSet, paths: list, scene_recs: li
 
     pr = folder / f"{bset.name}.pr.png"
     if stale(pr, [r for recs in ran.values() for r in recs]):
-        evals = {_LABELS[m]: _evaluate_set(bset, paths, scene_recs, [dict(r) for r in recs], curves=True)
-                 for m, recs in ran.items()}
-        viz.plot_pr_curves(evals, iou=0.5, path=pr, title=f"{bset.source}/{bset.name}, IoU 0.5")
+        viz.plot_pr_curves({_LABELS[m]: evaluations[m] for m in ran}, iou=0.5, path=pr,
+                           title=f"{bset.source}/{bset.name}, IoU 0.5")
     written.append(pr)
-    first = [(p, s, r) for p, s, r in zip(paths, scene_recs, method_recs.get("efem", []))
-             if s.get("status") == "ok" and r.get("status") == "ok"]
+    first = [(p, r) for p, r in zip(paths, method_recs.get("efem", [])) if r.get("status") == "ok"]
     if first:
-        path, _, rec = first[0]
+        path, rec = first[0]
         picture = folder / f"{bset.name}.{path.stem}.efem.png"
         if stale(picture, [rec]):
             viz.plot_segmentation(rec["result"], str(path), views=("oblique",), path=picture,
@@ -554,7 +550,8 @@ def _set_pictures(out: pathlib.Path, bset: BenchSet, paths: list, scene_recs: li
     return written
 
 
-def _row(bset: BenchSet, method: str, label: str, scene_paths, scene_recs, method_recs, prior_note: str) -> dict:
+def _row(bset: BenchSet, method: str, label: str, scene_recs, method_recs, prior_note: str, evaluation) -> dict:
+    """The set's table row of one method; `evaluation` is `_evaluate_set`'s (None with a prior note)."""
     ok_scenes = [r for r in scene_recs if r.get("status") == "ok"]
     row = {"source": bset.source, "set": bset.name, "category": bset.category, "setup": bset.setup,
            "method": method, "label": label, "scenes": len(ok_scenes),
@@ -575,7 +572,7 @@ def _row(bset: BenchSet, method: str, label: str, scene_paths, scene_recs, metho
         row["notes"].insert(0, prior_note)
         return row
     ran = [m for s, m in zip(scene_recs, method_recs) if s.get("status") == "ok"]
-    row.update(_evaluate_set(bset, scene_paths, scene_recs, method_recs))
+    row.update({k: evaluation[k] for k in ("ap", "ap50", "ap25")})
     good = [m for m in ran if m.get("status") == "ok"]
     row["failed"] = len(ran) - len(good)
     row["errors"] = sorted({m.get("error", "?") for m in ran if m.get("status") != "ok"})
@@ -697,7 +694,7 @@ def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, 
                 scene_recs.append(rec)
                 bar.update(1)
             paths = [p for p, _ in items]
-            set_recs = {}
+            set_recs, set_evals = {}, {}
             for method in methods:
                 spec_name, _, sha, note = (None, None, None, "") if method != "efem" else prior_info[bset.category]
                 label = _LABELS[method] + (f" ({spec_name})" if method == "efem" and spec_name else "")
@@ -728,8 +725,9 @@ def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, 
                     counts["failed"] += rec.get("status") != "ok"
                     mrecs.append(rec)
                     bar.update(1)
-                rows.append(_row(bset, method, label, paths, scene_recs, mrecs, note))
-                set_recs[method] = mrecs
+                evaluation = None if note else _evaluate_set(bset, paths, scene_recs, mrecs)
+                rows.append(_row(bset, method, label, scene_recs, mrecs, note, evaluation))
+                set_recs[method], set_evals[method] = mrecs, evaluation
                 for path, srec, mrec in zip(paths, scene_recs, mrecs):
                     scene_log.append({"source": bset.source, "set": bset.name, "scene": str(path), "method": method,
                                       **{k: srec.get(k) for k in ("n_points", "n_objects")},
@@ -739,7 +737,7 @@ def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, 
             if pictures:
                 bar.set_postfix_str(f"{bset.source}/{bset.name} pictures", refresh=False)
                 try:
-                    picture_paths += _set_pictures(out, bset, paths, scene_recs, set_recs)
+                    picture_paths += _set_pictures(out, bset, paths, set_recs, set_evals)
                 except Exception as exc:  # a picture is never worth the table
                     notes.append(f"pictures of {bset.source}/{bset.name} failed: {_error_text(exc)}")
     finally:

@@ -6,8 +6,8 @@
 Prints one markdown table over the (source, set) pairs both runs scored with EFEM: AP / AP50 of
 each, the difference (second minus first), and the median seconds and peak MiB per scene of each,
 then the means over those sets. Only rows with numbers in both runs count; the scenes must be the
-same ones (copy or reuse one run's `scenes/` folder), which the script checks by the scene digests
-the bench records.
+same ones (copy or reuse one run's `scenes/` folder), which the script checks by the scene file
+names and point counts the two bench.json files record.
 """
 
 from __future__ import annotations
@@ -25,17 +25,18 @@ def _efem_rows(report: dict) -> dict:
             if r["method"] == "efem" and r.get("ap") is not None and r["status"] in ("ok", "partial")}
 
 
-def _scene_digests(report: dict) -> dict:
+def _scenes_of(report: dict) -> dict:
+    """(source, set) -> {(scene file name, points)} of the scenes EFEM ran on."""
     out = {}
     for rec in report.get("scenes", []):
         if rec.get("method") == "efem":
-            out.setdefault((rec["source"], rec["set"]), set()).add(Path(rec["scene"]).name)
+            out.setdefault((rec["source"], rec["set"]), set()).add((Path(rec["scene"]).name, rec.get("n_points")))
     return out
 
 
 def compare(a: dict, b: dict, labels=("A", "B")) -> str:
     ra, rb = _efem_rows(a), _efem_rows(b)
-    sa, sb = _scene_digests(a), _scene_digests(b)
+    sa, sb = _scenes_of(a), _scenes_of(b)
     keys = [k for k in ra if k in rb]
     mismatched = [k for k in keys if sa.get(k) != sb.get(k)]
     if mismatched:

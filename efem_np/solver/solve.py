@@ -161,6 +161,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
     codebooks = [_codebook(p) for p in priors]
     joint: SolverConfig = configs[0]
     p1, p2 = joint.phase1_steps, joint.phase2_steps
+    last_step = p1 + p2 - 1   # its E-step makes the output masks, so it always sees every point
 
     def notify(event, **info):
         if callback is not None:
@@ -194,7 +195,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
                         continue
                     with timer("mstep"):
                         samples = sample_independent(pools[i], prior.n_points, cfg.background_omega, rng)
-                    pool = _estimate(scene, prior, pools[i], samples, cfg, step, unavailable, timer, p1 + p2 - 1)
+                    pool = _estimate(scene, prior, pools[i], samples, cfg, step, unavailable, timer, last_step)
                     pools[i] = pool
                     notify("estep", episode=episode, step=step, pools=list(pools))
                     with timer("removal"):
@@ -223,7 +224,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
                 for i, (prior, cfg) in enumerate(zip(priors, configs)):
                     if len(pools[i]):
                         pools[i] = _estimate(scene, prior, pools[i], samples[i], cfg, step, unavailable, timer,
-                                             p1 + p2 - 1)
+                                             last_step)
                 notify("estep", episode=episode, step=step, pools=list(pools))
                 with timer("removal"):
                     pools = [p.take(remove_small(p, configs[i].min_proposal_size)) for i, p in enumerate(pools)]
@@ -235,7 +236,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
             if ran2:
                 with timer("reject"):
                     pools = _reject(scene, priors, codebooks, pools, configs, rng)
-                notify("reject", episode=episode, step=p1 + p2 - 1, pools=list(pools))
+                notify("reject", episode=episode, step=last_step, pools=list(pools))
 
             first_of_episode = len(accepted)
             with timer("accept"):
