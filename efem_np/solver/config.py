@@ -102,7 +102,7 @@ class SolverConfig:
         dedup masks and S1 are all estimated on the same subset, so they stay comparable across
         proposals. 0 (the default) is the faithful method. With ``coarse_steps=15,
         coarse_fraction=0.25`` and ``reject_mesh_resolution=64`` a scene takes 2.2-2.5x less time,
-        but on the benchmark's mug z / pile / box sets AP fell by 0.03 and AP50 by 0.05 on average
+        but over the benchmark's 25 sets AP fell by 0.044 and AP50 by 0.059 on average
         (`tools/compare_bench.py`, README), so the presets leave it off.
     description : str
     """
