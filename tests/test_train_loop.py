@@ -22,7 +22,9 @@ from efem_np.nn import Decoder, Encoder, Latent  # noqa: E402
 from efem_np.nn.params import random_parameters  # noqa: E402
 from efem_np.nn.weights import load_weights, save_weights  # noqa: E402
 from efem_np.train.augment import AugmentConfig, _ball_removal, make_sample, random_rotation  # noqa: E402
-from efem_np.train.loop import TrainConfig, _batch, _ShapeStream, load_checkpoint, network_for, train  # noqa: E402
+from efem_np.train.export import export_numpy  # noqa: E402
+from efem_np.train.loop import (TrainConfig, _batch, _ShapeStream, export_checkpoint, load_checkpoint,  # noqa: E402
+                                network_for, train)
 from efem_np.train.model import ShapePriorNet, sdf_loss_terms  # noqa: E402
 
 TINY = NetworkConfig(feat_dims=(8, 8, 16, 16, 32, 32, 64), down_sample_factors=(2, 2, 2), num_knn=8, c_dim=32,
@@ -618,3 +620,26 @@ def test_init_from_copies_matching_parameters_and_the_scale_factor(caches, tmp_p
     torch.save(renamed, tmp_path / "renamed.pt")
     with pytest.raises(ValueError, match="init_from"):
         _warm_start(ShapePriorNet(TINY), tmp_path / "renamed.pt")
+
+
+def test_export_checkpoint_current_and_best(caches, tmp_path):
+    train_cache, val_cache = caches
+    cfg = tiny_cfg(iterations=4, val_every=2, codebook_points=200)
+    res = train(train_cache, val_cache, tmp_path / "run", cfg, progress=False, threads=1)
+    ckpt = load_checkpoint(res.checkpoint_path)
+    best = export_checkpoint(res.checkpoint_path, train_cache, tmp_path / "best.npz", model="best")
+    shipped, again = load_weights(res.weights_path), load_weights(best)
+    for k, v in shipped.params.items():
+        np.testing.assert_array_equal(again.params[k], v)
+    assert again.training_card["val_iou"]["exported"] == "best"
+    current = load_weights(export_checkpoint(res.checkpoint_path, train_cache, tmp_path / "cur.npz"))
+    model = ShapePriorNet(cfg.network)
+    model.load_state_dict(ckpt["model"])
+    for k, v in export_numpy(model).items():
+        np.testing.assert_array_equal(current.params[k], v)
+    card = current.training_card
+    assert card["iterations"] == 4 and card["val_iou"]["exported"] == "final"
+    assert card["val_iou"]["final"] == pytest.approx(ckpt["val_history"][-1][1])
+    assert load_codebook(current)["pcl"].shape == (3, 200, 3)
+    with pytest.raises(ValueError, match="`model`"):
+        export_checkpoint(res.checkpoint_path, train_cache, tmp_path / "x.npz", model="last")

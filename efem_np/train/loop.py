@@ -58,8 +58,8 @@ from ._cache import cache_names, cache_source, load_shapes, open_cache, shape_cl
 from .augment import AugmentConfig, make_sample
 from .model import ShapePriorNet, sdf_loss_terms
 
-__all__ = ["CPU_RECIPE", "TrainConfig", "TrainResult", "train", "network_for", "load_checkpoint", "CHECKPOINT_NAME",
-           "LOG_NAME"]
+__all__ = ["CPU_RECIPE", "TrainConfig", "TrainResult", "train", "network_for", "load_checkpoint", "export_checkpoint",
+           "CHECKPOINT_NAME", "LOG_NAME"]
 
 CHECKPOINT_NAME = "checkpoint.pt"
 LOG_NAME = "log.jsonl"
@@ -721,6 +721,49 @@ def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_lim
                        best_iou=state["best_iou"], best_iteration=state["best_iteration"], final_iou=state["last_iou"],
                        wall_time_s=state["elapsed_s"], checkpoint_path=ckpt_path, log_path=log_path,
                        history=list(state["history"]), val_history=[tuple(v) for v in state["val_history"]])
+
+
+def export_checkpoint(checkpoint, cache_dir, weights_path, *, model: str = "current", val_cache_dir=None) -> pathlib.Path:
+    """Export one training checkpoint as a weight file, with its codebook and training card.
+
+    `train` exports only the best model by validation IoU, and that IoU can rank models of one run
+    the wrong way round for segmentation (weights/TRAINING.md). Copies of ``checkpoint.pt`` taken
+    during a run, exported with this, let models of chosen iterations be compared by scene AP.
+
+    Parameters
+    ----------
+    checkpoint : path
+        A ``checkpoint.pt`` written by `train`.
+    cache_dir : path
+        The run's training cache (the codebook is built from it; the card records it).
+    weights_path : path
+        The ``.npz`` to write (atomically).
+    model : {"current", "best"}
+        The model of the checkpoint's iteration, or the best by validation IoU up to it.
+    val_cache_dir : path, optional
+        The run's validation cache, recorded in the card only.
+    """
+    if model not in ("current", "best"):
+        raise ValueError(f"The parameter `model` must be 'current' or 'best'; got {model!r}")
+    ckpt = load_checkpoint(checkpoint)
+    cfg = TrainConfig.from_dict(ckpt["train_config"])
+    net = _with_scale_factor(ShapePriorNet(cfg.network), float(ckpt.get("scale_factor", cfg.network.scale_factor)))
+    net.load_state_dict(ckpt["model"])
+    if model == "best" and ckpt.get("best_model") is None:
+        raise ValueError(f"checkpoint {checkpoint} holds no best model (the run had no validation)")
+    state = {k: ckpt[k] for k in ("iteration", "best_iou", "best_iteration", "best_model", "last_iou", "elapsed_s",
+                                  "history", "val_history", "skipped") if k in ckpt}
+    state.setdefault("init_from", ckpt.get("init_from"))
+    if model == "current":
+        state["best_model"] = None
+        # the card's "final" IoU must be this model's: the last validation, if it was of this iteration
+        vh = state.get("val_history") or []
+        state["last_iou"] = vh[-1][1] if vh and vh[-1][0] == state["iteration"] else None
+    train_cache = open_cache(cache_dir)
+    val_cache = open_cache(val_cache_dir) if val_cache_dir is not None else None
+    n_val = 0 if val_cache is None else min(len(val_cache), cfg.val_max_shapes or len(val_cache))
+    return _export(net, state, cfg, weights_path, train_cache, cache_dir, val_cache, val_cache_dir, n_val=n_val,
+                   finished=state["iteration"] >= cfg.iterations)
 
 
 def _warm_start(model: ShapePriorNet, path) -> tuple:
