@@ -1130,14 +1130,17 @@ def _chamfer_percent(a, b, diagonal):
 
 
 def plot_prior_sheet(prior="mug", shapes=None, *, n: int = 8, category: str | None = None, seed: int = 3_000_000,
-                     ncols: int = 4, resolution: int = 64, n_points: int | None = None, view="oblique", path=None,
-                     title: str | None = None, figsize=None, dpi: int = 100):
+                     ncols: int = 4, resolution: int = 64, n_points: int | None = None, n_views: int | None = None,
+                     show_truth: bool = False, names=None, view="oblique", path=None, title: str | None = None,
+                     figsize=None, dpi: int = 100):
     """A contact sheet of a prior's reconstructions: each shape's input points over its reconstructed mesh.
 
-    Each panel encodes ``n_points`` points sampled uniformly on a shape's surface
-    (`ShapePrior.encode`), extracts the reconstruction (`ShapePrior.mesh`) and labels it with the
-    Chamfer-L1 distance between the reconstruction and the shape (mean of both directions, 5,000
-    surface samples each, % of the shape's bounding-box diagonal).
+    Each panel encodes ``n_points`` points of a shape (`ShapePrior.encode`): sampled uniformly on
+    its surface, or from `n_views` virtual depth views as a scene would show it. It extracts the
+    reconstruction (`ShapePrior.mesh`) and labels it with the Chamfer-L1 distance between the
+    reconstruction and the shape (mean of both directions, 5,000 surface samples each, % of the
+    shape's bounding-box diagonal). With `show_truth`, the true mesh and the input are drawn in a
+    panel of their own to the left of each reconstruction.
 
     Parameters
     ----------
@@ -1159,6 +1162,14 @@ def plot_prior_sheet(prior="mug", shapes=None, *, n: int = 8, category: str | No
         solver uses 128, 64 is about 4× faster.
     n_points : int, optional
         Points fed to the encoder; default the prior's N_O.
+    n_views : int, optional
+        Take the input from this many virtual depth views of each mesh
+        (`efem_np.train.data.render_depth_views`, seeded), fused and resampled to `n_points`:
+        the partial input of ``tools/eval_prior.py``. Default: uniform surface samples.
+    show_truth : bool
+        Draw each true mesh (grey) with the input beside its reconstruction (meshes only).
+    names : sequence of str, optional
+        Panel labels of `shapes` (default ``shape 0``, ``shape 1``, …).
     view : str or (azimuth, elevation)
     path : str or path-like, optional
         Also write the figure to this PNG.
@@ -1190,6 +1201,10 @@ def plot_prior_sheet(prior="mug", shapes=None, *, n: int = 8, category: str | No
                         f"{type(prior).__name__}")
     n_in = pr.n_points if n_points is None else check_scalar(n_points, "n_points", kind=int,
                                                              low=pr.config.min_input_points())
+    if n_views is not None:
+        check_scalar(n_views, "n_views", kind=int, low=1, high=64)
+    if not isinstance(show_truth, (bool, np.bool_)):
+        raise TypeError(f"The parameter `show_truth` must be a bool; got {type(show_truth).__name__}")
     name, (az, el) = _view(view)
     basis = _basis(az, el)
     items = []
@@ -1204,24 +1219,39 @@ def plot_prior_sheet(prior="mug", shapes=None, *, n: int = 8, category: str | No
             cat = cats[i % len(cats)]
             items.append((f"{cat} seed {seed + i}", generate(cat, seed + i)))
     else:
+        shapes = list(shapes)
+        if names is not None:
+            names = [str(x) for x in names]
+            if len(names) != len(shapes):
+                raise ValueError(f"The parameter `names` must hold one label per shape ({len(shapes)}); got {len(names)}")
         for i, s in enumerate(shapes):
             if isinstance(s, trimesh.Trimesh):
-                items.append((f"shape {i}", s))
+                items.append((names[i] if names else f"shape {i}", s))
             else:
                 a = np.asarray(s, np.float64)
                 if a.ndim != 2 or a.shape[1] != 3 or len(a) < pr.config.min_input_points():
                     raise ValueError(f"The parameter `shapes` must hold trimesh meshes or (M, 3) point arrays with M >= "
                                      f"{pr.config.min_input_points()}; item {i} has shape {a.shape}")
-                items.append((f"points {i}", a))
+                items.append((names[i] if names else f"points {i}", a))
         if not items:
             raise ValueError("The parameter `shapes` must hold at least one shape")
+    if (n_views is not None or show_truth) and not any(isinstance(s, trimesh.Trimesh) for _, s in items):
+        raise ValueError("The parameters `n_views` and `show_truth` need meshes in `shapes`, not only point clouds")
     rng = np.random.default_rng(0)
-    k = len(items)
-    ncols = min(ncols, k)
+    per_shape = 2 if show_truth else 1
+    k = len(items) * per_shape
+    ncols = max(per_shape, min(ncols, k) // per_shape * per_shape)   # a truth panel stays beside its reconstruction
     nrows = math.ceil(k / ncols)
     fig = _figure(figsize or (3.0 * ncols, 3.2 * nrows), dpi)
+    right, up, _ = basis
     for i, (label, shape) in enumerate(items):
-        if isinstance(shape, trimesh.Trimesh):
+        is_mesh = isinstance(shape, trimesh.Trimesh)
+        if is_mesh and n_views is not None:
+            from .train.data import render_depth_views
+
+            seen = np.concatenate(render_depth_views(shape, n_views, rng=rng))
+            pts = seen[rng.integers(0, len(seen), n_in)]
+        elif is_mesh:
             pts = np.asarray(trimesh.sample.sample_surface(shape, n_in, seed=rng)[0], np.float64)
         else:
             pts = shape[rng.choice(len(shape), n_in, replace=len(shape) < n_in)]
@@ -1234,14 +1264,25 @@ def plot_prior_sheet(prior="mug", shapes=None, *, n: int = 8, category: str | No
             text += f"\nChamfer-L1 {_chamfer_percent(truth, got, float(np.linalg.norm(shape.extents))):.2f} %"
         elif not len(recon.faces):
             text += "\nno surface"
-        ax = fig.add_subplot(nrows, ncols, i + 1)
         extent_pts = np.concatenate([pts, np.asarray(recon.vertices).reshape(-1, 3)])
+        if show_truth:
+            ax = fig.add_subplot(nrows, ncols, per_shape * i + 1)
+            if is_mesh:
+                extent_pts = np.concatenate([extent_pts, np.asarray(shape.vertices)])
+                _frame(ax, extent_pts, basis)
+                _draw_mesh(ax, shape, basis, (0.75, 0.75, 0.75), alpha=1.0, zorder=2)
+            else:
+                _frame(ax, extent_pts, basis)
+            ax.scatter(pts @ right, pts @ up, s=2.0, c="tab:red", linewidths=0, alpha=0.8, zorder=3)
+            ax.set_title(f"{label}\ntruth and input", fontsize=7)
+        ax = fig.add_subplot(nrows, ncols, per_shape * i + per_shape)
         _frame(ax, extent_pts, basis)
         _draw_mesh(ax, recon, basis, (0.55, 0.7, 0.9), alpha=1.0, zorder=2, edges=True)
-        right, up, _ = basis
         ax.scatter(pts @ right, pts @ up, s=2.0, c="tab:red", linewidths=0, alpha=0.8, zorder=3)
         ax.set_title(text, fontsize=7)
-    fig.suptitle(title or f"prior {pr.name!r}: reconstructions (blue) of {n_in} input points (red), {name} view",
-                 fontsize=9)
+    source = f"{n_views} depth views" if n_views is not None else "the surface"
+    parts = "truth (grey), " if show_truth else ""
+    fig.suptitle(title or f"prior {pr.name!r}: {parts}reconstructions (blue) of {n_in} input points (red) from "
+                          f"{source}, {name} view", fontsize=9)
     fig.tight_layout(rect=(0, 0, 1, 0.96))     # room for the suptitle
     return _maybe_save(fig, path)

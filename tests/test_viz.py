@@ -277,6 +277,29 @@ def test_plot_prior_sheet(prior, tmp_path):
         viz.plot_prior_sheet(3)
 
 
+def test_plot_prior_sheet_from_depth_views_with_truth(prior, tmp_path):
+    import trimesh
+
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.4)
+    fig = viz.plot_prior_sheet(prior, [ball, ball.copy()], names=["ball a", "ball b"], n_views=4, show_truth=True,
+                               ncols=3, resolution=32, path=tmp_path / "views.png")
+    _png(tmp_path / "views.png")
+    titles = [ax.get_title() for ax in fig.axes]
+    # truth beside each reconstruction; an odd ncols is rounded down to keep the pairs on one row
+    assert titles[0] == "ball a\ntruth and input" and titles[1].startswith("ball a\nChamfer-L1")
+    assert titles[2].startswith("ball b\ntruth") and len(titles) == 4
+    assert fig.axes[1].get_subplotspec().get_geometry()[:2] == (2, 2)
+    assert "4 depth views" in fig._suptitle.get_text() and "truth (grey)" in fig._suptitle.get_text()
+    # the input is partial (seen from 4 views) yet the ball is reconstructed
+    assert float(titles[1].split("Chamfer-L1 ")[1].split(" %")[0]) < 3.0
+    with pytest.raises(ValueError, match="`names`"):
+        viz.plot_prior_sheet(prior, [ball], names=["a", "b"])
+    with pytest.raises(ValueError, match="`n_views`"):
+        viz.plot_prior_sheet(prior, [ball], n_views=0)
+    with pytest.raises(ValueError, match="need meshes"):
+        viz.plot_prior_sheet(prior, [np.random.default_rng(0).normal(size=(600, 3))], show_truth=True)
+
+
 # -- efem-np segment --png ----------------------------------------------------------------------------
 
 def test_cli_segment_png(prior, scene, tmp_path):
