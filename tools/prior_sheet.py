@@ -63,6 +63,10 @@ def main(argv=None) -> int:
             for name, reason in skipped:
                 print(f"skipped {folder}/{name}: {reason}")
             usable[folder] = meshes
+        if not any(usable.values()):
+            print(f"prior_sheet: no mesh under {args.meshes} of {', '.join(folders)} passes the mesh check",
+                  file=sys.stderr)
+            return 2
         # the categories in turn, each folder's usable meshes in order, until --n or none are left
         shapes, names = [], []
         for depth in range(max(len(m) for m in usable.values())):

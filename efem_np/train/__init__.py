@@ -12,7 +12,7 @@ __all__ = [
     "ShapePriorNet", "load_numpy_parameters", "sdf_loss_terms",
     "export_numpy", "save_prior", "to_authors_state_dict", "write_authors_checkpoint",
     "state_dict_from_authors", "config_from_state_dict", "check_state_dict", "convert_checkpoint",
-    "TrainConfig", "TrainResult", "train", "network_for", "AugmentConfig", "make_sample",
+    "TrainConfig", "TrainResult", "train", "network_for", "export_checkpoint", "AugmentConfig", "make_sample",
 ]
 
 _WHERE = {
@@ -21,6 +21,7 @@ _WHERE = {
     "write_authors_checkpoint": "export", "state_dict_from_authors": "export",
     "config_from_state_dict": "export", "check_state_dict": "export", "convert_checkpoint": "export",
     "TrainConfig": "loop", "TrainResult": "loop", "train": "loop", "network_for": "loop",
+    "export_checkpoint": "loop",
     "AugmentConfig": "augment", "make_sample": "augment",
 }
 
