@@ -101,9 +101,9 @@ class SolverConfig:
         their neighbourhoods large, so this is where the decoder spends most of its time; W, the
         dedup masks and S1 are all estimated on the same subset, so they stay comparable across
         proposals. 0 (the default) is the faithful method. With ``coarse_steps=15,
-        coarse_fraction=0.25`` and ``reject_mesh_resolution=64`` a scene takes 2.2-2.5x less time,
-        but over the benchmark's 25 sets AP fell by 0.044 and AP50 by 0.059 on average
-        (`tools/compare_bench.py`, README), so the presets leave it off.
+        coarse_fraction=0.25`` and ``reject_mesh_resolution=64`` a scene takes about 2.5x less time
+        (README, "Segmentation speed"), but over the benchmark's 25 sets AP fell by 0.044 and AP50
+        by 0.059 on average (`tools/compare_bench.py`, README), so the presets leave it off.
     description : str
     """
 
