@@ -13,6 +13,7 @@ import pytest
 
 import efem_np
 from efem_np._resources import shipped_weights_dir
+from efem_np.shapes import CATEGORIES
 
 REPO = Path(__file__).resolve().parents[1]
 # The kinds of file that must travel with the package (setup.cfg [options.package_data]).
@@ -81,3 +82,31 @@ def test_installed_copy_is_complete(tmp_path):
             copy = weights / path.name
             assert copy.is_file(), f"weights/{path.name}: {hint}"
             assert copy.stat().st_size == path.stat().st_size, f"weights/{path.name}: {hint}"
+
+
+def _all_modules() -> list[str]:
+    """Every module of the efem_np source tree, by dotted name."""
+    names = []
+    for path in sorted((REPO / "efem_np").rglob("*.py")):
+        rel = path.relative_to(REPO).with_suffix("")
+        parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
+        names.append(".".join(parts))
+    return names
+
+
+def test_every_module_imports_and_every_category_builds():
+    """A dependency release that renames or drops an API we call fails here, not in a user's hands.
+
+    Every module is imported in a fresh interpreter (so a module-level use of a dependency is
+    caught), and one shape of every category is built: that runs each manifold3d call the shape
+    generators make. A manifold3d release without `FillRule` once broke every install this way.
+    """
+    modules = _all_modules()
+    assert "efem_np.shapes._revolve" in modules and "efem_np.train.loop" in modules
+    code = ("import importlib, json\n"
+            f"for name in {modules!r}:\n"
+            "    importlib.import_module(name)\n"
+            "from efem_np.shapes import CATEGORIES, generate\n"
+            "print(json.dumps({c: bool(generate(c, 0).is_watertight) for c in CATEGORIES}))")
+    built = json.loads(_python(code, cwd=REPO).splitlines()[-1])
+    assert built == {c: True for c in CATEGORIES}

@@ -21,7 +21,10 @@ def polygon(points):
     x, y = p[:, 0], p[:, 1]
     if 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) < 0:
         p = p[::-1]
-    return M.CrossSection([np.ascontiguousarray(p)], M.FillRule.Positive)
+    # Positive filling is the default of manifold3d 4 (which dropped FillRule) and must be named in 3.x.
+    fill = getattr(M, "FillRule", None)
+    contours = [np.ascontiguousarray(p)]
+    return M.CrossSection(contours) if fill is None else M.CrossSection(contours, fill.Positive)
 
 
 def under_curve(r, z):
@@ -60,7 +63,7 @@ def round_convex(cs, radius, segments=24):
     if radius <= 0:
         return cs
     J = m3().JoinType.Round
-    return cs.offset(-radius, J, circular_segments=segments).offset(radius, J, circular_segments=segments)
+    return _offset(_offset(cs, -radius, J, segments), radius, J, segments)
 
 
 def round_concave(cs, radius, segments=24):
@@ -68,12 +71,18 @@ def round_concave(cs, radius, segments=24):
     if radius <= 0:
         return cs
     J = m3().JoinType.Round
-    return cs.offset(radius, J, circular_segments=segments).offset(-radius, J, circular_segments=segments)
+    return _offset(_offset(cs, radius, J, segments), -radius, J, segments)
 
 
 def offset(cs, delta, segments=24):
     """Round offset of a profile (negative shrinks)."""
-    return cs.offset(delta, m3().JoinType.Round, circular_segments=segments)
+    return _offset(cs, delta, m3().JoinType.Round, segments)
+
+
+def _offset(cs, delta, join_type, segments):
+    # Positional on purpose: the segment count is `circular_segments` in manifold3d 3.x and
+    # `quality` in 4.x, the fourth parameter in both (after the miter limit, whose default is 2).
+    return cs.offset(delta, join_type, 2.0, segments)
 
 
 def clip_axis(cs, rmax=10.0):
