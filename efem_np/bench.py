@@ -12,11 +12,15 @@
   (`efem_np.scenes.generate.HELD_OUT_SEED`), disjoint from the priors' training (0..499) and
   validation (1,000,000 +) seeds; the scene seeds are ``SCENE_SEED + 1000 * seed + i`` (2,000,000
   and up);
-- ``meshes``: the real scanned and CAD meshes of ``../shared/data/meshes`` (novel instances: the
-  priors never saw them), skipped with a note when that folder is absent.
+- ``meshes``: real scanned and CAD meshes (novel instances: the priors never saw them), one
+  folder per category under ``meshes``, skipped with a note when no mesh root is given.
 
-Then, as an outside check, the development scenes of ``../shared/data/scenes`` (``dev``), made by
-a generator independent of this project, one set per sub-folder.
+Then, as an outside check, development scenes (``dev``), one set per sub-folder of
+``dev_scenes``, made by a generator independent of this project.
+
+Both folders are given explicitly, or found under the data root that the environment variable
+``EFEM_NP_DATA`` names (``$EFEM_NP_DATA/meshes`` and ``$EFEM_NP_DATA/scenes``); nothing is looked
+for relative to the package.
 
 **The methods.** ``efem``: `efem_np.segment` with the shipped prior of the set's category
 (`PRIOR_FOR`: mug → ``mug``, chair → ``chair``, kitchen and its categories → ``kitchen``) and
@@ -136,24 +140,27 @@ class BenchSet:
 
 # -- inputs ------------------------------------------------------------------------------------------
 
-def _default_dir(*parts: str) -> pathlib.Path | None:
-    """``../shared/<parts>`` from the working folder, else from the repository; None if neither exists."""
-    for base in (pathlib.Path.cwd().parent, _REPO.parent):
-        p = base.joinpath("shared", *parts)
-        if p.is_dir():
-            rel = pathlib.Path(os.path.relpath(p))
-            return rel if rel.parts[:2] == ("..", "shared") else p  # shown as ../shared/... where it is
-    return None
+#: The environment variable naming the data root of the real-mesh and development sets.
+DATA_ENV = "EFEM_NP_DATA"
+
+
+def _default_dir(name: str) -> pathlib.Path | None:
+    """``$EFEM_NP_DATA/<name>`` if that variable is set and the folder exists, else None."""
+    root = os.environ.get(DATA_ENV)
+    if not root:
+        return None
+    p = pathlib.Path(root) / name
+    return p if p.is_dir() else None
 
 
 def default_meshes_dir() -> pathlib.Path | None:
-    """``../shared/data/meshes`` (relative to the working folder, else to the repository), if present."""
-    return _default_dir("data", "meshes")
+    """``$EFEM_NP_DATA/meshes`` (one folder of meshes per category), if present."""
+    return _default_dir("meshes")
 
 
 def default_dev_scenes_dir() -> pathlib.Path | None:
-    """``../shared/data/scenes`` (relative to the working folder, else to the repository), if present."""
-    return _default_dir("data", "scenes")
+    """``$EFEM_NP_DATA/scenes`` (one folder of scene files per set), if present."""
+    return _default_dir("scenes")
 
 
 def _param(name: str) -> str:
@@ -648,13 +655,15 @@ def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, 
     if isinstance(meshes, str) and meshes == "auto":
         meshes = None if quick else default_meshes_dir()
         if meshes is None and not quick:
-            notes.append("real-mesh scenes skipped: no mesh folder at ../shared/data/meshes (pass --meshes DIR)")
+            notes.append(f"real-mesh scenes skipped: no mesh root (pass --meshes DIR, or set {DATA_ENV} to a folder "
+                         f"holding meshes/)")
     elif meshes is not None:
         meshes = _check_dir(meshes, "meshes")
     if isinstance(dev_scenes, str) and dev_scenes == "auto":
         dev_scenes = None if quick else default_dev_scenes_dir()
         if dev_scenes is None and not quick:
-            notes.append("development scenes skipped: no folder at ../shared/data/scenes (pass --dev-scenes DIR)")
+            notes.append(f"development scenes skipped: none given (pass --dev-scenes DIR, or set {DATA_ENV} to a "
+                         f"folder holding scenes/)")
     elif dev_scenes is not None:
         dev_scenes = _check_dir(dev_scenes, "dev_scenes")
     prior_specs = _resolve_priors(priors)
@@ -790,10 +799,10 @@ def run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, m
     methods : sequence of {'efem', 'dbscan'}
     meshes : 'auto', path-like or None
         Mesh root for the real-mesh sets (one folder per category, metres, Z up). ``'auto'``:
-        ``../shared/data/meshes`` if present, else the real-mesh sets are skipped with a note
+        ``$EFEM_NP_DATA/meshes`` if present, else the real-mesh sets are skipped with a note
         (quick: skipped). None: skipped.
     dev_scenes : 'auto', path-like or None
-        Development scenes, one set per sub-folder. ``'auto'``: ``../shared/data/scenes`` if
+        Development scenes, one set per sub-folder. ``'auto'``: ``$EFEM_NP_DATA/scenes`` if
         present (quick: skipped). None: skipped.
     seed : int
         Scene seeds are ``SCENE_SEED + 1000 * seed + i``; EFEM's solver seed is `seed`.

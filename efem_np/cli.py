@@ -6,7 +6,10 @@ Each subcommand is a pair: ``_add_<name>(subparsers)`` declares its arguments an
 
 Usage errors exit with code 2 and one line on stderr: argparse's own errors, and any `ValueError`,
 `TypeError` or `FileNotFoundError` that a subcommand raises (the library's way of rejecting an
-input). Pass ``--traceback`` to see the full traceback instead.
+input), and a missing optional dependency (`MissingExtraError`, with the pip line that installs
+it). Pass ``--traceback`` to see the full traceback instead. Warnings are one line each,
+``efem-np: warning: ...``, and what the library assumed about an input (estimated normals, say) is
+one ``efem-np: note: ...`` line.
 """
 
 from __future__ import annotations
@@ -39,7 +42,9 @@ def _add_info(subparsers) -> None:
     p = subparsers.add_parser(
         "info", help="show versions, CPU threads and the shipped priors",
         description="Show the versions of efem_np, Python and the libraries it uses, the CPU "
-                    "threads available, and each shipped prior with its training card.")
+                    "threads available, and one line per shipped prior (--cards: its network and "
+                    "training card too).")
+    p.add_argument("--cards", action="store_true", help="also print each prior's network and training card")
     p.set_defaults(func=_cmd_info)
 
 
@@ -87,14 +92,24 @@ def _card_lines(card) -> list[str]:
     return lines or ["training card: no figures"]
 
 
-def _prior_lines(path) -> list[str]:
-    """What `info` prints for one weight file; a file that fails to load gives one error line."""
+def _prior_lines(path, cards: bool = True) -> list[str]:
+    """What `info` prints for one weight file (one line, or with `cards` its network and training
+    card as well); a file that fails to load gives one error line."""
     try:
         from .nn.weights import load_weights
 
         weights = load_weights(path)
         header, cfg = weights.header, weights.config
         categories = header.get("categories") or []
+        card = header.get("training_card") or {}
+        iou = card.get("val_iou")
+        iou = iou.get(iou.get("exported", "best")) if isinstance(iou, dict) else iou  # the exported model's
+        figure = f"validation IoU {_fmt(iou)}" if isinstance(iou, (int, float)) else None
+        if not cards:
+            return [f"{path.stem}: {', '.join(map(str, categories)) or '?'}; up {_fmt(header.get('up_axis', '?'))}; "
+                    f"N_O {cfg.n_points}, c_dim {cfg.c_dim}"
+                    + (f"; iterations {_fmt(card['iterations'])}" if "iterations" in card else "")
+                    + (f"; {figure}" if figure else "")]
         lines = [f"{path.stem}: categories {', '.join(map(str, categories)) or '?'}, "
                  f"up axis {_fmt(header.get('up_axis', '?'))}",
                  f"network: encoder widths {cfg.feat_dims[0]}..{cfg.feat_dims[-1]}, "
@@ -133,19 +148,17 @@ def _cmd_info(args) -> int:
 
     folder = shipped_weights_dir()
     files = sorted(folder.glob("*.npz")) if folder.is_dir() else []
-    out.append(f"shipped priors ({folder}):")
+    out.append(f"shipped priors ({folder}){'' if args.cards else '; --cards for their training cards'}:")
     if not files:
         out.append("  no shipped priors yet")
     for path in files:
-        out += [f"  {line}" for line in _prior_lines(path)]
+        out += [f"  {line}" for line in _prior_lines(path, cards=args.cards)]
     print("\n".join(out))
     return 0
 
 
 # -- train -----------------------------------------------------------------------------------------
 
-TRAIN_EXTRA_HINT = ("needs the train extra: pip install torch==2.13.0 (the CPU build; an unpinned torch "
-                    "pulls a multi-GB CUDA build), then pip install 'efem_np[train]'")
 
 
 def _add_train(subparsers) -> None:
@@ -189,18 +202,14 @@ def _add_train(subparsers) -> None:
 
 
 def _cmd_train(args) -> int:
-    import importlib.util
     import os
     from pathlib import Path
 
+    from ._extras import MissingExtraError, available, install_hint
+
     # Looked up, not imported here: torch belongs to efem_np.train only.
-    try:
-        has_torch = importlib.util.find_spec("torch") is not None
-    except ImportError:  # an import hook that hides torch
-        has_torch = False
-    if not has_torch:
-        print(f"{PROG}: error: {PROG} train {TRAIN_EXTRA_HINT}", file=sys.stderr)
-        return 1
+    if not available("torch"):
+        raise MissingExtraError(f"{PROG} train needs torch: {install_hint('train')}")
     from .train.loop import TrainConfig, train
 
     if args.batch < 1:
@@ -247,14 +256,21 @@ def _add_segment(subparsers) -> None:
     p = subparsers.add_parser(
         "segment", help="find every instance of the prior categories in a scene point cloud",
         description="Segment a scene with EFEM: every instance of the requested priors' categories, with a "
-                    "mask, a confidence, a pose and a mesh. Writes the result file (labels, masks, scores, "
-                    "categories, rotations, translations, scales, bbox_extents) and prints a summary.")
+                    "mask, a confidence, a pose and a mesh. The scene is in metres with Z up (see --units and "
+                    "--up-axis otherwise). Writes the result file (labels, masks, scores, categories, "
+                    "rotations, translations, scales, bbox_extents) and prints a summary.")
     p.add_argument("scene", metavar="SCENE",
-                   help="scene file: .npz (points, optional normals), .npy (N,3)/(N,6), or .ply/.pcd/.xyz")
+                   help="scene file in metres, Z up: .npz (points, optional normals), .npy (N,3)/(N,6), or "
+                        ".ply/.pcd/.xyz")
     p.add_argument("--prior", action="append", metavar="NAME_OR_FILE",
-                   help="a shipped prior name or a weight file; repeat for several (default: mug)")
-    p.add_argument("--out", metavar="RESULT.npz", help="result file to write (default: <SCENE stem>.result.npz "
-                                                       "next to the scene)")
+                   help=f"a shipped prior ({_shipped_names()}) or a weight file; repeat for several "
+                        f"(default: mug)")
+    p.add_argument("--units", choices=("m", "cm", "mm"), default="m",
+                   help="unit of the scene's coordinates; the result's lengths are in the same unit (default: m)")
+    p.add_argument("--out", metavar="RESULT.npz", help="result file to write, its folder created if needed (default: "
+                                                       "next to the scene, <SCENE stem>.result.npz for a .npz "
+                                                       "scene and <SCENE name>.result.npz otherwise, e.g. "
+                                                       "scan.ply.result.npz)")
     p.add_argument("--mesh-dir", metavar="DIR", help="also write one PLY mesh per instance into DIR")
     p.add_argument("--png", metavar="OUT.png", help="also draw the scene coloured by instance, with meshes, boxes "
                                                     "and confidences, into this PNG (needs matplotlib)")
@@ -279,34 +295,35 @@ def _cmd_segment(args) -> int:
     from .solver.config import load_preset, parse_override
 
     start = time.perf_counter()
-    scene = Path(args.scene)
-    if not scene.is_file():
-        raise FileNotFoundError(f"scene file {args.scene} does not exist")
-    out = Path(args.out) if args.out else scene.with_name(scene.stem + ".result.npz")
+    scene = _existing_file(args.scene, "scene", hint="segment-many takes folders")
+    out = Path(args.out) if args.out else default_result_path(scene)
     if out.suffix != ".npz":
         raise ValueError(f"--out must be a .npz file; got {str(out)!r}")
-    if not out.parent.is_dir():
-        raise FileNotFoundError(f"--out folder {out.parent} does not exist")
+    if out.is_dir():
+        raise ValueError(f"--out {out} is a folder; give the result file's name (RESULT.npz)")
     if args.seed < 0:
         raise ValueError(f"--seed must be >= 0; got {args.seed}")
     if args.png is not None:
-        import importlib.util
+        from ._extras import MissingExtraError, available, install_hint
 
         png = Path(args.png)
         if png.suffix.lower() != ".png":
             raise ValueError(f"--png must be a .png file; got {args.png!r}")
-        if not png.parent.is_dir():
-            raise FileNotFoundError(f"--png folder {png.parent} does not exist")
-        if importlib.util.find_spec("matplotlib") is None:
-            raise ValueError("--png needs matplotlib (pip install matplotlib, or the 'viz' extra)")
+        if not available("matplotlib"):
+            raise MissingExtraError(f"--png needs matplotlib: {install_hint('viz')}")
     overrides = dict(parse_override(text) for text in args.settings)
     preset = load_preset(args.preset, overrides) if args.preset else (overrides or None)
     seg = segment(scene, priors=tuple(args.prior or ("mug",)), preset=preset, seed=args.seed,
-                  progress=not args.quiet, up_axis=args.up_axis, max_points=args.max_points or None)
+                  progress=not args.quiet, up_axis=args.up_axis, max_points=args.max_points or None,
+                  units=args.units)
+    for text in seg.notes:
+        _note(text)
+    out.parent.mkdir(parents=True, exist_ok=True)
     seg.save(out, mesh_dir=args.mesh_dir)
     if args.png is not None:
         from .viz import plot_segmentation
 
+        png.parent.mkdir(parents=True, exist_ok=True)
         plot_segmentation(seg, path=args.png)
     seconds = time.perf_counter() - start
     lines = [f"{scene.name}: {len(seg)} instance{'s' if len(seg) != 1 else ''} in {len(seg.labels)} points, "
@@ -320,6 +337,40 @@ def _cmd_segment(args) -> int:
         lines.append(f"picture {args.png}")
     print("\n".join(lines))
     return 0
+
+
+def default_result_path(scene):
+    """Where `segment` writes the result of `scene` by default: beside it, ``scene_000.result.npz``
+    for a scene file ``scene_000.npz`` (the name `eval` pairs), and the full name plus
+    ``.result.npz`` for any other file (``scan.ply.result.npz``), so that ``scan.ply`` and
+    ``scan.pcd`` never write the same file."""
+    from pathlib import Path
+
+    scene = Path(scene)
+    base = scene.stem if scene.suffix.lower() == ".npz" else scene.name
+    return scene.with_name(base + ".result.npz")
+
+
+def _existing_file(path, what: str, *, hint: str = ""):
+    """`path` as a Path if it is a file; else FileNotFoundError or ValueError saying what it is."""
+    from pathlib import Path
+
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{what} {path} is a folder; expected a file" + (f" ({hint})" if hint else ""))
+    if not p.is_file():
+        raise FileNotFoundError(f"{what} file {path} does not exist")
+    return p
+
+
+def _shipped_names() -> str:
+    """The shipped prior names and the categories they cover, for help texts."""
+    try:
+        from .prior import shipped_categories
+
+        return ", ".join(shipped_categories()) or "none shipped"
+    except Exception:  # noqa: BLE001  help must never fail
+        return "see efem-np info"
 
 
 # -- segment-many (a folder of scenes on a Dask cluster) -------------------------------------------
@@ -337,7 +388,8 @@ def _add_segment_many(subparsers) -> None:
                    help="scene files (.npz, .ply, .pcd, .xyz, .npy) or folders, searched recursively")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
     p.add_argument("--prior", action="append", metavar="NAME_OR_FILE",
-                   help="a shipped prior name or a weight file; repeat for several (default: mug)")
+                   help=f"a shipped prior ({_shipped_names()}) or a weight file; repeat for several "
+                        f"(default: mug)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="an existing dask.distributed scheduler (tcp://host:8786) instead of a local cluster; its "
                         "workers need efem_np and the same file paths")
@@ -357,12 +409,11 @@ def _add_segment_many(subparsers) -> None:
 
 
 def _cmd_segment_many(args) -> int:
-    import importlib.util
-
+    from ._extras import MissingExtraError, available, install_hint
     from .solver.config import load_preset, parse_override
 
-    if importlib.util.find_spec("distributed") is None:
-        raise ValueError("segment-many needs dask.distributed: pip install 'efem_np[batch]'")
+    if not available("distributed"):
+        raise MissingExtraError(f"segment-many needs dask.distributed: {install_hint('batch')}")
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers must be >= 1; got {args.workers}")
     if args.threads_per_worker < 1:
@@ -387,6 +438,16 @@ def _cmd_segment_many(args) -> int:
 
 # -- make-scenes, eval, baseline (the benchmark's scenes, scoring and classical baseline) --------
 
+def _prior_categories() -> set:
+    """Categories some shipped prior covers (kitchen counts for bowl, bottle, can and mug)."""
+    try:
+        from .prior import shipped_categories
+
+        return set(shipped_categories())
+    except Exception:  # noqa: BLE001  help must never fail
+        return set()
+
+
 def _add_make_scenes(subparsers) -> None:
     from .scenes._names import CATEGORIES, SETUPS  # names only: --help stays fast
 
@@ -396,29 +457,32 @@ def _add_make_scenes(subparsers) -> None:
                     "four virtual depth cameras, fused, voxel-downsampled, with camera-facing normals and "
                     "per-point instance / semantic ground truth. Writes DIR/scene_000.npz ... (the scene-file "
                     "contract) and a preview PNG per scene.")
-    p.add_argument("--category", required=True, choices=CATEGORIES, help="object category (kitchen: bottles, "
-                                                                         "bowls, cans and mugs together)")
+    p.add_argument("--category", required=True, choices=CATEGORIES,
+                   help="object category (kitchen: bottles, bowls, cans and mugs together); "
+                        f"no prior ships for {', '.join(c for c in CATEGORIES if c not in _prior_categories())} "
+                        "(scenes for evaluating other methods only)")
     p.add_argument("--setup", required=True, type=str.lower, choices=SETUPS,
                    help="z, so3, pile, tree (mugs), box or shelf; chairs z, so3, pile")
     p.add_argument("--n", type=int, default=10, metavar="N", help="number of scenes (default: 10)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the first scene; scene i has "
                                                                     "seed S + i (default: 0)")
-    p.add_argument("--meshes", metavar="DIR", help="take objects from this mesh folder (metres, Z up), e.g. "
-                                                   "../shared/data/meshes/mug (default: procedural shapes "
-                                                   "with held-out seeds)")
+    p.add_argument("--meshes", metavar="DIR", help="take objects from this folder of meshes (.ply/.obj/.stl/.off/"
+                                                   ".glb, metres, Z up, standing on z = 0) (default: procedural "
+                                                   "shapes with held-out seeds)")
     p.add_argument("--objects", type=int, metavar="K", help="objects per scene (default: random, 4-8)")
     p.add_argument("--width", type=int, default=640, help="camera image width in pixels (default: 640)")
     p.add_argument("--height", type=int, default=480, help="camera image height in pixels (default: 480)")
-    p.add_argument("--no-preview", action="store_true", help="do not write the preview PNGs")
+    p.add_argument("--preview", action=argparse.BooleanOptionalAction, default=None,
+                   help="write a preview PNG per scene (default: when matplotlib is installed)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_make_scenes)
 
 
 def _cmd_make_scenes(args) -> int:
-    import importlib.util
     import os
 
+    from ._extras import MissingExtraError, available, install_hint
     from .scenes.generate import make_scenes
 
     if args.n < 1:
@@ -427,10 +491,15 @@ def _cmd_make_scenes(args) -> int:
         raise ValueError(f"--seed must be >= 0; got {args.seed}")
     if args.meshes is not None and not os.path.isdir(args.meshes):
         raise FileNotFoundError(f"--meshes folder {args.meshes} does not exist")
-    if not args.no_preview and importlib.util.find_spec("matplotlib") is None:
-        raise ValueError("the preview PNGs need matplotlib (pip install matplotlib); or pass --no-preview")
+    preview = args.preview
+    if preview and not available("matplotlib"):
+        raise MissingExtraError(f"--preview needs matplotlib: {install_hint('viz')}")
+    if preview is None:
+        preview = available("matplotlib")
+        if not preview:
+            _note(f"no preview PNGs: they need matplotlib ({install_hint('viz')})")
     done = make_scenes(args.category, args.setup, args.n, args.out, seed=args.seed, meshes=args.meshes,
-                       preview=not args.no_preview, progress=not args.quiet, n_objects=args.objects,
+                       preview=preview, progress=not args.quiet, n_objects=args.objects,
                        width=args.width, height=args.height)
     seconds = sorted(d["seconds"] for d in done)
     print(f"wrote {len(done)} {args.category}/{args.setup} scene{'s' if len(done) != 1 else ''} to {args.out}: "
@@ -479,6 +548,8 @@ def _cmd_eval(args) -> int:
         raise ValueError(f"--min-region must be >= 0; got {args.min_region}")
     result = evaluate_files(args.gt, args.pred, class_agnostic=args.class_agnostic,
                             min_region_size=args.min_region)
+    for text in result["notes"]:
+        _note(text)
     print(format_table(result))
     summary = {"groups": [{k: g[k] for k in ("category", "setup", "scenes", "ap", "ap50", "ap25")}
                           | {"classes": {n: {k: c[k] for k in ("ap", "ap50", "ap25", "n_gt", "n_pred")}
@@ -567,8 +638,9 @@ def _add_bench(subparsers) -> None:
     p = subparsers.add_parser(
         "bench", help="run the benchmark suite (EFEM and DBSCAN) and write a markdown table",
         description="Run a fixed benchmark suite: mug z/so3/pile/tree/box/shelf, chair z/so3/pile and kitchen "
-                    "pile, from generated shapes with held-out seeds and from the real meshes of "
-                    "../shared/data/meshes, plus the development scenes of ../shared/data/scenes. Scores EFEM "
+                    "pile, from generated shapes with held-out seeds and from real meshes (--meshes), plus "
+                    "development scenes (--dev-scenes); both default to the folders meshes/ and scenes/ of "
+                    "$EFEM_NP_DATA when that is set. Scores EFEM "
                     "(the shipped prior of each category) and the plane + DBSCAN baseline by AP / AP50 / AP25, "
                     "with the median seconds and the peak memory per scene (each scene runs in its own "
                     "process). Writes OUT/bench.md and OUT/bench.json; running the same command again "
@@ -586,11 +658,11 @@ def _add_bench(subparsers) -> None:
     meshes = p.add_mutually_exclusive_group()
     meshes.add_argument("--meshes", metavar="DIR",
                         help="mesh root of the real-mesh sets, one folder per category (default: "
-                             "../shared/data/meshes if present; --quick: none)")
+                             "$EFEM_NP_DATA/meshes if present; --quick: none)")
     meshes.add_argument("--no-meshes", action="store_true", help="skip the real-mesh sets")
     dev = p.add_mutually_exclusive_group()
     dev.add_argument("--dev-scenes", metavar="DIR",
-                     help="development scenes, one set per sub-folder (default: ../shared/data/scenes if present; "
+                     help="development scenes, one set per sub-folder (default: $EFEM_NP_DATA/scenes if present; "
                           "--quick: none)")
     dev.add_argument("--no-dev-scenes", action="store_true", help="skip the development scenes")
     p.add_argument("--seed", type=int, default=0, metavar="S",
@@ -672,6 +744,34 @@ def _cmd_bench(args) -> int:
 
 # -- entry point -----------------------------------------------------------------------------------
 
+class _one_line_warnings:
+    """Show warnings as ``efem-np: warning: <message>``, without the source line (for the command's
+    duration): a user of the command reads about their input, not about a line of our code."""
+
+    def __enter__(self):
+        import warnings
+
+        self._saved = warnings.showwarning
+
+        def show(message, category, filename, lineno, file=None, line=None):
+            print(f"{PROG}: warning: {_one_line(message) if isinstance(message, BaseException) else message}",
+                  file=sys.stderr if file is None else file)
+
+        warnings.showwarning = show
+        return self
+
+    def __exit__(self, *exc):
+        import warnings
+
+        warnings.showwarning = self._saved
+        return False
+
+
+def _note(text: str) -> None:
+    """One line on stderr saying what was assumed about the input."""
+    print(f"{PROG}: note: {text}", file=sys.stderr)
+
+
 def _build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -712,9 +812,12 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version and usage errors: return the code, don't exit
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    from ._extras import MissingExtraError
+
     try:
-        return int(args.func(args) or 0)
-    except (ValueError, TypeError, FileNotFoundError) as exc:
+        with _one_line_warnings():
+            return int(args.func(args) or 0)
+    except (ValueError, TypeError, FileNotFoundError, MissingExtraError) as exc:
         if args.traceback:
             raise
         print(f"{PROG}: error: {_one_line(exc)}", file=sys.stderr)

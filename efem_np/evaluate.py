@@ -229,7 +229,8 @@ def evaluate(gt_scenes, predictions, *, class_agnostic: bool = False,
         ``categories`` (or ``category``), semantic c >= 1 meaning ``categories[c - 1]``.
     predictions : list of dict
         One per scene, in the same order: ``masks`` (K, N) bool, ``scores`` (K,) and ``categories``
-        (K,) str (the result-file contract). Without categories every mask is class-agnostic.
+        (K,) str (the result-file contract). If any prediction has no categories (another tool's
+        output), everything is scored class-agnostically, and ``notes`` says so.
     class_agnostic : bool
         Score every object against every prediction as one class (for methods that do not
         classify, on multi-category scenes).
@@ -244,6 +245,7 @@ def evaluate(gt_scenes, predictions, *, class_agnostic: bool = False,
         n_gt, n_pred}}, ``scenes`` (count). With `curves`, each class also has ``pr``: {IoU
         threshold (0.25, 0.5, 0.55, ..., 0.9, rounded to 2 decimals): {``precision``, ``recall``,
         ``thresholds``}}, the arrays of `precision_recall`, whose area is that threshold's AP.
+        ``class_agnostic``: whether it was scored so; ``notes``: list of str, what was assumed.
     """
     if len(gt_scenes) != len(predictions):
         raise ValueError(f"The parameters `gt_scenes` and `predictions` must have the same length; got "
@@ -252,6 +254,14 @@ def evaluate(gt_scenes, predictions, *, class_agnostic: bool = False,
         raise ValueError(f"The parameter `min_region_size` must be a non-negative int; got {min_region_size!r}")
     if not isinstance(curves, (bool, np.bool_)):
         raise TypeError(f"The parameter `curves` must be a bool; got {type(curves).__name__}")
+    notes = []
+    unlabelled = sum(1 for pred in predictions if pred.get("categories") is None)
+    if unlabelled and not class_agnostic:
+        # A mask without a category can match no object of a named class: scoring it by class
+        # would give AP 0 for a reason that has nothing to do with the masks.
+        class_agnostic = True
+        notes.append(f"{unlabelled} of {len(predictions)} predictions carry no `categories`: scored "
+                     f"class-agnostically (every mask may match every object), as with --class-agnostic")
     by_class: dict = {}
     for s, (gt, pred) in enumerate(zip(gt_scenes, predictions)):
         masks, scores, cats = _check_pair(gt, pred, f"scene {s}")
@@ -282,7 +292,7 @@ def evaluate(gt_scenes, predictions, *, class_agnostic: bool = False,
         return float(np.nanmean(vals)) if vals and not np.all(np.isnan(vals)) else math.nan
 
     return {"ap": mean("ap"), "ap50": mean("ap50"), "ap25": mean("ap25"), "classes": classes,
-            "scenes": len(gt_scenes)}
+            "scenes": len(gt_scenes), "class_agnostic": bool(class_agnostic), "notes": notes}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -407,8 +417,9 @@ def evaluate_files(gt, pred, *, class_agnostic: bool = False, min_region_size: i
     Returns
     -------
     dict
-        ``groups``: list of {category, setup, scenes, ap, ap50, ap25, classes}, sorted; ``mean``:
-        {ap, ap50, ap25} averaged over the groups.
+        ``groups``: list of {category, setup, scenes, ap, ap50, ap25, classes, class_agnostic,
+        notes}, sorted; ``mean``: {ap, ap50, ap25} averaged over the groups; ``notes``: each
+        group's notes, prefixed with its name.
     """
     from .io import read_scene
 
@@ -434,7 +445,8 @@ def evaluate_files(gt, pred, *, class_agnostic: bool = False, min_region_size: i
         vals = [g[key] for g in out if not math.isnan(g[key])]
         return float(np.mean(vals)) if vals else math.nan
 
-    return {"groups": out, "mean": {"ap": mean("ap"), "ap50": mean("ap50"), "ap25": mean("ap25")}}
+    notes = [f"{g['category']}/{g['setup']}: {n}" for g in out for n in g["notes"]]
+    return {"groups": out, "mean": {"ap": mean("ap"), "ap50": mean("ap50"), "ap25": mean("ap25")}, "notes": notes}
 
 
 def format_table(result: dict) -> str:

@@ -222,6 +222,8 @@ def read_points(path):
     import numpy as np
 
     p = pathlib.Path(os.fspath(path))
+    if p.is_dir():
+        raise ValueError(f"point cloud file {str(p)!r} is a folder; expected one file ({', '.join(POINT_CLOUD_SUFFIXES)})")
     if not p.is_file():
         raise FileNotFoundError(f"point cloud file {str(p)!r} does not exist")
     ext = p.suffix.lower()
@@ -262,13 +264,47 @@ def read_points(path):
         return np.ascontiguousarray(a[:, :3]), (np.ascontiguousarray(a[:, 3:]) if a.shape[1] == 6 else None)
     import open3d as o3d
 
-    pcd = o3d.io.read_point_cloud(str(p))
+    # Open3D warns on stdout and its PLY reader prints on the C stderr; a bad file should give
+    # our one error, with what the reader said in it, and a good one nothing at all.
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error), _captured_stderr() as said:
+        pcd = o3d.io.read_point_cloud(str(p))
     pts = np.asarray(pcd.points, dtype=np.float32)
     if len(pts) == 0:
+        reader = " ".join(said.text.split())
         raise ValueError(f"point cloud file {str(p)!r} holds no points (unreadable, empty, or a mesh "
-                         f"without vertices)")
+                         f"without vertices)" + (f": {reader}" if reader else ""))
     normals = np.asarray(pcd.normals, dtype=np.float32) if pcd.has_normals() else None
     return pts, normals
+
+
+class _Said:
+    text = ""
+
+
+@contextlib.contextmanager
+def _captured_stderr():
+    """Collect what C code writes to file descriptor 2 while the block runs (into `.text`)."""
+    import sys
+
+    said = _Said()
+    try:
+        saved = os.dup(2)
+    except OSError:  # no stderr at all: nothing to capture
+        yield said
+        return
+    with tempfile.TemporaryFile() as sink:
+        try:
+            sys.stderr.flush()
+        except (AttributeError, ValueError, OSError):
+            pass
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield said
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            said.text = sink.read().decode("utf-8", "replace")
 
 
 # -- result files (written by `efem-np segment` / `Segmentation.save`, read by `eval`) -------------

@@ -122,10 +122,27 @@ def test_info_lists_priors_and_reports_a_broken_file(monkeypatch, tmp_path, caps
 
     assert cli.main(["info"]) == 0
     out = capsys.readouterr().out
+    # one line per prior by default
+    assert "broken.npz: error: " in out
+    assert "  mug: mug; up z; N_O 512, c_dim 64; iterations 20000\n" in out
+    assert "time_h" not in out and out.rstrip().endswith("iterations 20000")
+    assert cli.main(["info", "--cards"]) == 0
+    out = capsys.readouterr().out
     assert "broken.npz: error: " in out
     assert "mug: categories mug, up axis z" in out
     assert "iterations=20000" in out and "time_h=3.142" in out
     assert "chamfer_l1=0.01235" in out and "iou=0.81" in out
+
+
+def test_train_without_torch_exits_2_with_the_install_line(monkeypatch, tmp_path, capsys):
+    import efem_np._extras as extras
+
+    monkeypatch.setattr(extras, "available", lambda module: module != "torch")
+    code = cli.main(["train", "--category", "mug", "--cache", str(tmp_path), "--out", str(tmp_path / "m.npz")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1
+    assert err.startswith("efem-np: error: efem-np train needs torch: pip install torch --index-url") and \
+        "efem_np[train]" in err
 
 
 def test_closed_stdout_is_not_a_traceback():

@@ -58,3 +58,43 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
     err = capsys.readouterr().err
     assert code == 2
     assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_make_scenes_default_works_without_matplotlib(tmp_path, monkeypatch, capsys):
+    import efem_np._extras as extras
+
+    monkeypatch.setattr(extras, "available", lambda module: module != "matplotlib")
+    args = ["make-scenes", "--category", "mug", "--setup", "z", "--n", "1", "--out", str(tmp_path), "--objects", "2",
+            "--width", "160", "--height", "120", "--quiet"]
+    assert cli.main(args) == 0
+    captured = capsys.readouterr()
+    assert "efem-np: note: no preview PNGs: they need matplotlib (pip install 'efem_np[viz]'" in captured.err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scene_000.npz"]
+    assert cli.main(args + ["--preview"]) == 2
+    assert "--preview needs matplotlib" in capsys.readouterr().err
+
+
+def test_make_scenes_help_marks_categories_without_a_prior(capsys):
+    with pytest.raises(SystemExit):
+        cli._build_parser().parse_args(["make-scenes", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "no prior ships for jar" in out and "shared" not in out
+
+
+def test_eval_of_results_without_categories_is_class_agnostic_and_says_so(tmp_path, capsys):
+    import numpy as np
+
+    from efem_np.io import write_scene
+
+    instance = np.repeat(np.arange(-1, 3), 200).astype(np.int32)
+    (tmp_path / "gt").mkdir()
+    write_scene(tmp_path / "gt" / "scene_000.npz",
+                points=np.random.default_rng(0).normal(size=(len(instance), 3)).astype(np.float32),
+                instance=instance, semantic=(instance >= 0).astype(np.int32), category="mug", setup="z", seed=0)
+    (tmp_path / "pred").mkdir()
+    masks = np.stack([instance == k for k in range(3)])
+    np.savez(tmp_path / "pred" / "scene_000.npz", masks=masks, scores=np.ones(3))   # another tool: no categories
+    assert cli.main(["eval", "--gt", str(tmp_path / "gt"), "--pred", str(tmp_path / "pred")]) == 0
+    captured = capsys.readouterr()
+    assert "efem-np: note: mug/z: 1 of 1 predictions carry no `categories`: scored class-agnostically" in captured.err
+    assert json.loads(captured.out.strip().splitlines()[-1])["mean"]["ap"] == pytest.approx(1.0)

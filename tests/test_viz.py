@@ -314,9 +314,12 @@ def test_cli_segment_png(prior, scene, tmp_path):
     assert res.returncode == 0, res.stderr
     assert f"picture {tmp_path / 's.png'}" in res.stdout
     _png(tmp_path / "s.png")
-    for bad, msg in (("s.jpg", "--png must be a .png file"), ("no/s.png", "--png folder")):
-        res = subprocess.run(run + ["--png", str(tmp_path / bad)], capture_output=True, text=True, timeout=300)
-        assert res.returncode == 2 and res.stderr.count("\n") == 1 and msg in res.stderr, res.stderr
+    res = subprocess.run(run + ["--png", str(tmp_path / "s.jpg")], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2 and res.stderr.count("\n") == 1 and "--png must be a .png file" in res.stderr, res.stderr
+    # a folder that does not exist yet is made, as for --out
+    res = subprocess.run(run + ["--png", str(tmp_path / "new" / "s.png")], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    _png(tmp_path / "new" / "s.png")
 
 
 def test_large_meshes_are_simplified_for_the_picture_not_thinned():

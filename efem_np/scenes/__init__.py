@@ -2,7 +2,7 @@
 
 >>> from efem_np.scenes import make_scene, make_scenes
 >>> scene = make_scene("mug", "pile", seed=0)                                  # doctest: +SKIP
->>> make_scenes("mug", "tree", 10, "runs/mug_tree", meshes="../shared/data/meshes/mug")  # doctest: +SKIP
+>>> make_scenes("mug", "tree", 10, "runs/mug_tree", meshes="data/meshes/mug")  # doctest: +SKIP
 
 Stages: `layout` (where the objects go), `render` (virtual depth cameras and fusion), `generate`
 (whole scenes in the scene-file contract) and `preview` (a PNG per scene). Open3D, trimesh and

@@ -2,8 +2,8 @@
 
 Objects come from the procedural generators of `efem_np.shapes`, with shape seeds from
 `HELD_OUT_SEED` up (the priors train on seeds below 1,000,000 and validate from 1,000,000, so a
-benchmark scene never holds a training or validation shape), or from a folder of real meshes such
-as ``../shared/data/meshes/mug``.
+benchmark scene never holds a training or validation shape), or from a folder of real meshes
+(metres, Z up, standing on z = 0).
 """
 
 from __future__ import annotations

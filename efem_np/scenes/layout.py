@@ -1,7 +1,7 @@
 """Object placement for the benchmark's setups, and the static geometry around the objects.
 
 Every setup places metric, Z-up objects (lowest point on z = 0, xy bounding-box centre at the
-origin, as `efem_np.shapes` and ``../shared/data/meshes`` have them) on a table top at z = 0, or on
+origin, as `efem_np.shapes` makes them and ``--meshes`` folders must hold them) on a table top at z = 0, or on
 a floor for chairs:
 
 - ``z``: upright with a random yaw, not touching;
