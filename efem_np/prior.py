@@ -1,7 +1,7 @@
 """`ShapePrior`: a trained category prior, ready for inference (encode, SDF, gradient, mesh).
 
     >>> prior = efem_np.load_prior("mug")             # a shipped prior, or a path to a .npz
-    >>> latent = prior.encode(points)                   # (N, 3) or (B, N, 3) world points
+    >>> latent = prior.encode(points)                   # (N, 3) or (B, N, 3) world points, N >= n_points
     >>> d, n = prior.sdf_and_grad(latent, queries)      # canonical-unit SDF and its gradient
     >>> mesh = prior.mesh(latent)                       # trimesh.Trimesh in world coordinates
 
@@ -21,7 +21,7 @@ from .geometry import extract_surface
 from .nn import Decoder, Encoder, Latent
 from .nn.weights import WeightFile, load_weights
 
-__all__ = ["ShapePrior", "load_prior", "shipped_priors"]
+__all__ = ["ShapePrior", "load_prior", "shipped_priors", "shipped_categories"]
 
 # Half side of the mesh-extraction cube in canonical units: the training shapes fit in the unit
 # box [-0.5, 0.5]³ of their canonical frame, but a latent carries the object's world rotation, so
@@ -32,6 +32,12 @@ MESH_HALF_SIZE = 0.9
 def shipped_priors() -> list[str]:
     """Names of the priors that ship with this installation (``weights/<name>.npz``)."""
     return sorted(p.stem for p in Path(shipped_weights_dir()).glob("*.npz"))
+
+
+def shipped_categories() -> list[str]:
+    """Every name `load_prior` takes without a path: the shipped priors, then the categories that
+    only a shipped multi-category prior covers (``bowl`` from ``kitchen``)."""
+    return shipped_priors() + sorted(_shipped_categories())
 
 
 def load_prior(name_or_path="mug", *, dtype=np.float32, threads: int | None = None) -> "ShapePrior":
@@ -48,7 +54,7 @@ def load_prior(name_or_path="mug", *, dtype=np.float32, threads: int | None = No
             covering = _covering_prior(path.name)
             if covering is not None:
                 return ShapePrior(load_weights(covering), dtype=dtype, threads=threads, category=path.name)
-            names = shipped_priors() + sorted(_shipped_categories())
+            names = shipped_categories()
             raise ValueError(f"The parameter `name_or_path` must be a shipped prior or category "
                              f"({', '.join(names) or 'none are shipped yet'}) or a path to a .npz weight file; "
                              f"got {os.fspath(name_or_path)!r}")
@@ -132,14 +138,42 @@ class ShapePrior:
         return f"ShapePrior({self.name!r}, categories={self.categories}, n_points={self.n_points})"
 
     # -- network ----------------------------------------------------------------------------------
-    def encode(self, points) -> Latent:
-        """Latent Θ of one cloud (N, 3) or a batch (B, N, 3), N ≥ ``config.min_input_points()``."""
-        from ._validate import as_points
+    def encode(self, points, *, seed=0) -> Latent:
+        """Latent Θ of one cloud (N, 3) or a batch of clouds (B, N, 3), in world coordinates.
+
+        The encoder's kNN graphs only mean what they meant in training at the density it was
+        trained on, ``n_points`` points per object. A larger cloud (a fused scan of 20k points,
+        say) is therefore first reduced to ``n_points`` points drawn uniformly without
+        replacement, as the solver's M-step also feeds ``n_points``; feeding all N points would
+        build the graphs on a density the network never saw and give a wrong shape.
+
+        Parameters
+        ----------
+        points : (N, 3) or (B, N, 3) array_like, or an Open3D point cloud
+            N ≥ ``n_points``. One subset of indices is drawn for the whole batch.
+        seed : int or np.random.Generator
+            Randomness of that subset (only used when N > ``n_points``).
+        """
+        from ._validate import as_points, as_rng
 
         arr = np.asarray(points) if not hasattr(points, "points") else points
         if isinstance(arr, np.ndarray) and arr.ndim == 3:
-            return self.encoder(arr)
-        return self.encoder(as_points(points, "points", dtype=np.float64, min_points=self.config.min_input_points()))
+            if arr.shape[-1] != 3 or arr.dtype.kind not in "iuf":
+                raise ValueError(f"The parameter `points` must be (N, 3) or (B, N, 3) numbers; got shape "
+                                 f"{arr.shape} of {arr.dtype}")
+            clouds = arr
+        else:
+            clouds = as_points(points, "points", dtype=np.float64, min_points=1)[None]
+        n, need = clouds.shape[1], self.n_points
+        if n < need:
+            raise ValueError(f"The parameter `points` must hold at least {need} points per cloud (`n_points`, the "
+                             f"cloud size this prior's encoder was trained on); got {n}. For a sparser object, "
+                             f"draw {need} points with replacement (points[rng.integers(0, {n}, {need})]), as "
+                             f"the solver's M-step does")
+        if n > need:
+            keep = np.sort(as_rng(seed).choice(n, size=need, replace=False))
+            clouds = clouds[:, keep]
+        return self.encoder(clouds)
 
     def _queries(self, latent: Latent, x):
         x = np.asarray(x)

@@ -70,10 +70,14 @@ class Segmentation:
     timings : dict of str → seconds
         Time per solver stage (and ``prepare``: validation and normals; ``total``).
     active_counts : list of (step, [active proposals per prior])
+    notes : list of str
+        What `segment` assumed or changed about the input, one sentence each (normals estimated,
+        scene downsampled); the command line prints them on stderr.
     """
 
     def __init__(self, *, labels, masks, scores, categories, rotations, translations, scales, bbox_extents,
-                 stationarity=None, coverage=None, points=None, meshes=None, timings=None, active_counts=None):
+                 stationarity=None, coverage=None, points=None, meshes=None, timings=None, active_counts=None,
+                 notes=None):
         k = len(scores)
         self.labels = np.asarray(labels, dtype=np.int32)
         self.masks = np.asarray(masks, dtype=bool).reshape(k, len(self.labels))
@@ -89,6 +93,7 @@ class Segmentation:
         self._meshes = meshes
         self.timings = dict(timings or {})
         self.active_counts = list(active_counts or [])
+        self.notes = list(notes or [])
 
     def __len__(self) -> int:
         return len(self.scores)
@@ -170,12 +175,40 @@ _TAB20 = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 10
 
 # -- inputs ------------------------------------------------------------------------------------------
 
-def estimate_normals(points: np.ndarray, up, *, max_nn: int = 30, radius_factor: float = 5.0) -> np.ndarray:
+def point_spacing(points: np.ndarray, *, max_queries: int = 50_000) -> float:
+    """Median distance from a point to its nearest neighbour (Open3D), in the points' units.
+
+    Over all points up to `max_queries` of them, else over that many points drawn with a fixed
+    seed (each still searched against the whole cloud, so the median stays unbiased).
+    """
+    import open3d as o3d
+
+    if len(points) < 2:
+        return 0.0
+    if len(points) <= max_queries:
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+        return float(np.median(np.asarray(pcd.compute_nearest_neighbor_distance())))
+    pts = np.ascontiguousarray(points, dtype=np.float32)
+    queries = pts[np.random.default_rng(0).choice(len(pts), max_queries, replace=False)]
+    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(pts))
+    nns.knn_index()
+    _, sq = nns.knn_search(o3d.core.Tensor(queries), 2)
+    return float(np.sqrt(np.median(sq.numpy()[:, 1])))
+
+
+#: How the normals of `segment` are estimated when none are given (said in `Segmentation.notes`).
+NORMALS_METHOD = ("Open3D PCA normals (radius 5x the median point spacing, at most 30 neighbours) oriented "
+                  "towards a viewpoint far above the scene")
+
+
+def estimate_normals(points: np.ndarray, up, *, max_nn: int = 30, radius_factor: float = 5.0,
+                     spacing: float | None = None) -> np.ndarray:
     """Open3D normals oriented towards a viewpoint far above the centroid (see the module docstring)."""
     import open3d as o3d
 
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-    spacing = float(np.median(np.asarray(pcd.compute_nearest_neighbor_distance())))
+    if spacing is None:
+        spacing = point_spacing(points)
     radius = radius_factor * spacing if spacing > 0 else 0.01
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=max_nn))
     extent = float(np.ptp(points, axis=0).max()) if len(points) else 1.0
@@ -310,12 +343,64 @@ def _configs(preset, priors, names):
                     f"got {type(preset).__name__}")
 
 
+#: Metres per unit of the input, for `segment`'s `units`.
+UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+
+# An object must span this many point spacings at the very least to hold the few hundred points
+# (`min_proposal_size`) a proposal needs; a scene much sparser than that, relative to the
+# priors' largest objects, is in other units than metres.
+_MIN_SPANS_PER_OBJECT = 8.0
+_TYPICAL_SPACING = 0.005  # m
+
+
+def check_scene_scale(spacing: float, extent: float, configs, names, units: str = "m") -> None:
+    """Raise ValueError when a scene, read in metres, cannot hold an object of any of the priors.
+
+    `spacing` is the median nearest-neighbour distance and `extent` the largest side of the
+    bounding box, both already in metres. The priors' size ranges are the presets' scale
+    checks (``scale_radial``, ``scale_height``). A millimetre scene read as metres is 1000x too
+    sparse and too large: the error says which unit it looks like.
+    """
+    largest = max(2.0 * max(c.scale_radial[1], c.scale_height[1]) for c in configs)
+    smallest = min(2.0 * max(c.scale_radial[0], c.scale_height[0]) for c in configs)
+    what = ", ".join(f"{n} {2 * c.scale_radial[0]:.3g}-{2 * c.scale_radial[1]:.3g} m across"
+                     for n, c in zip(names, configs))
+    if spacing > largest / _MIN_SPANS_PER_OBJECT:
+        # Of the units under which the scene could hold objects, the one giving the spacing
+        # nearest to a depth sensor's few millimetres.
+        as_unit = {u: spacing * UNITS[u] / UNITS[units] for u in UNITS if u != units}
+        guess = sorted((u for u, d in as_unit.items() if 0 < d <= largest / _MIN_SPANS_PER_OBJECT),
+                       key=lambda u: abs(np.log(as_unit[u] / _TYPICAL_SPACING)))
+        hint = (f"it looks like {_UNIT_NAMES[guess[0]]}: pass units='{guess[0]}' (--units {guess[0]})"
+                if guess else "give it in metres")
+        raise ValueError(f"The parameter `points` must be in {_UNIT_NAMES[units]}; its median point spacing is "
+                         f"{spacing / UNITS[units]:.3g} {units} and its extent {extent / UNITS[units]:.3g} {units}, "
+                         f"too sparse for the priors' objects ({what}) to hold a few hundred points each: {hint}")
+    if 0 < extent < smallest / 2:
+        raise ValueError(f"The parameter `points` must be in {_UNIT_NAMES[units]}; the whole scene is "
+                         f"{extent / UNITS[units]:.3g} {units} across, smaller than the priors' smallest objects "
+                         f"({what}): check its units")
+
+
+_UNIT_NAMES = {"m": "metres", "cm": "centimetres", "mm": "millimetres"}
+
+
+def _rescaled_meshes(meshes, factor: float):
+    """`meshes` (a list, or a function returning one) with every vertex times `factor`."""
+    def rescale():
+        got = meshes() if callable(meshes) else meshes
+        return [m.copy().apply_scale(factor) for m in got]
+
+    return rescale
+
+
 #: Scenes with more points are solved on a voxel-downsampled copy (see `segment`).
 DEFAULT_MAX_POINTS = 200_000
 
 
 def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress: bool = False,
-            up_axis: str = "z", max_points: int | None = DEFAULT_MAX_POINTS, callback=None) -> Segmentation:
+            up_axis: str = "z", max_points: int | None = DEFAULT_MAX_POINTS, callback=None, *,
+            units: str = "m") -> Segmentation:
     """Find every instance of the prior categories in a scene (EFEM, reference §3).
 
     Parameters
@@ -353,16 +438,24 @@ def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress
         proposals, E-steps, removals, rejections, acceptance) and the live proposal pools, in the
         solver's point order, which is the lexicographic order of the finite input points (and
         normals); read only.
+    units : {'m', 'cm', 'mm'}
+        The unit of the input coordinates. The scene is solved in metres (the priors' presets
+        are metric) and every length of the result (translations, scales, box extents, meshes)
+        is given back in the input's unit. A scene whose point spacing and extent cannot be
+        metres for the priors' objects raises ValueError saying which unit it looks like.
 
     Returns
     -------
     Segmentation
+        Its `notes` say what was assumed (estimated normals, downsampling).
     """
     from ._validate import as_point_cloud, as_rng, check_choice
     from .solver.solve import solve
 
     start = time.perf_counter()
     check_choice(up_axis, "up_axis", tuple(_UP))
+    check_choice(units, "units", tuple(UNITS))
+    to_metres = UNITS[units]
     up = np.asarray(_UP[up_axis])
     rng = as_rng(seed)
     if max_points is not None and (isinstance(max_points, bool) or not isinstance(max_points, (int, np.integer))
@@ -386,15 +479,23 @@ def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress
     if len(cloud.points) < min_points:
         raise ValueError(f"The parameter `points` must hold at least {min_points} finite points (the smallest "
                          f"instance the preset accepts, `min_proposal_size`); got {len(cloud.points)}")
+    pts = cloud.points
+    nrm = cloud.normals
+    notes = []
+    spacing = point_spacing(pts)
+    extent = float(np.ptp(pts, axis=0).max())
+    check_scene_scale(spacing * to_metres, extent * to_metres, configs, names, units)
     if dropped:
         warnings.warn(f"segment: dropped {dropped} of {n_input} points with NaN or inf coordinates or normals; "
                       f"they are labelled background", UserWarning, stacklevel=2)
-    pts = cloud.points
-    nrm = cloud.normals
+    if to_metres != 1.0:
+        pts = (pts.astype(np.float64) * to_metres).astype(np.float32)
     if nrm is None or not cloud.normals_valid.all():
-        estimated = estimate_normals(pts, up)
+        estimated = estimate_normals(pts, up, spacing=spacing * to_metres)
         if nrm is None:
             nrm = estimated
+            notes.append(f"normals were not given: estimated them ({NORMALS_METHOD}); give the sensor's "
+                         f"normals where you have them, as these are often flipped")
         else:
             bad = ~cloud.normals_valid
             warnings.warn(f"segment: {int(bad.sum())} zero-length normals were re-estimated with Open3D",
@@ -412,6 +513,8 @@ def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress
         nearest = np.argsort(thin_order)[nearest]
         # The size rule counts points: keep its meaning at the new density.
         ratio = len(solve_pts) / len(pts)
+        notes.append(f"solved on a voxel downsampling to {len(solve_pts)} of {len(pts)} points (max_points); "
+                     f"every input point takes its nearest solved point's masks")
         configs = [c.replace(min_proposal_size=max(1, int(round(c.min_proposal_size * ratio)))) for c in configs]
     t_prepare = time.perf_counter() - start
 
@@ -434,13 +537,16 @@ def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress
         labels[masks[row]] = row
     timings = {"prepare": t_prepare, **result.timings, "total": time.perf_counter() - start}
     raw_points = np.full((n_input, 3), np.nan, dtype=np.float32)
-    raw_points[kept_rows] = pts
+    raw_points[kept_rows] = cloud.points
+    to_input = 1.0 / to_metres
+    meshes = _output_meshes(result, rank, prior_objs, configs)
+    if to_metres != 1.0:
+        meshes = _rescaled_meshes(meshes, to_input)
     return Segmentation(labels=labels, masks=masks, scores=result.scores[rank],
                         categories=[_instance_category(prior_objs[result.prior_index[i]], names[result.prior_index[i]],
                                                        result.matched_shapes[i] if result.matched_shapes else "")
                                     for i in rank],
-                        rotations=result.rotations[rank], translations=result.translations[rank],
-                        scales=result.scales[rank], bbox_extents=result.bbox_extents[rank],
+                        rotations=result.rotations[rank], translations=result.translations[rank] * to_input,
+                        scales=result.scales[rank] * to_input, bbox_extents=result.bbox_extents[rank] * to_input,
                         stationarity=result.s1[rank], coverage=result.coverage[rank], points=raw_points,
-                        meshes=_output_meshes(result, rank, prior_objs, configs), timings=timings,
-                        active_counts=result.active_counts)
+                        meshes=meshes, timings=timings, active_counts=result.active_counts, notes=notes)

@@ -1,6 +1,7 @@
 """`segment` and `efem-np segment` on bad, unusual and file inputs (issue item 7)."""
 
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -199,3 +200,95 @@ def test_cli_segments_a_scene_file(prior, scene, tmp_path, capsys):
     assert "scene.npz:" in text and "instance" in text and " s; wrote " in text
     res = efem_np.io.read_result(out)
     assert res["labels"].shape == (len(pts),) and res["masks"].shape[1] == len(pts)
+
+
+# -- units, notes, file names (a new user's first hour) -------------------------------------------
+
+@pytest.mark.parametrize("factor, unit, name", [(1000.0, "mm", "millimetres"), (100.0, "cm", "centimetres")])
+def test_a_scene_in_other_units_is_refused_with_the_unit_it_looks_like(prior, scene, factor, unit, name):
+    pts, nrm, _ = scene
+    with pytest.raises(ValueError, match=rf"`points` must be in metres.*looks like {name}: pass units='{unit}'"):
+        run(pts * factor, nrm, prior)
+
+
+def test_units_convert_in_and_back_out(prior, scene):
+    pts, nrm, _ = scene
+    ref = run(pts, nrm, prior)
+    mm = run(pts * 1000.0, nrm, prior, units="mm")   # any numpy warning would fail this test
+    assert len(ref) == len(mm) == 1
+    assert np.mean(ref.labels == mm.labels) > 0.99
+    np.testing.assert_allclose(mm.translations, ref.translations * 1000.0, rtol=1e-3, atol=0.5)
+    np.testing.assert_allclose(mm.scales, ref.scales * 1000.0, rtol=1e-3)
+    np.testing.assert_allclose(mm.bbox_extents, ref.bbox_extents * 1000.0, rtol=1e-3, atol=0.5)
+    np.testing.assert_allclose(mm.meshes[0].extents, ref.meshes[0].extents * 1000.0, rtol=1e-3)
+    np.testing.assert_array_equal(mm.points, (pts * 1000.0).astype(np.float32))
+    with pytest.raises(ValueError, match="`units` must be one of"):
+        run(pts, nrm, prior, units="inch")
+    # a metre scene declared as millimetres is now far too small for a mug
+    with pytest.raises(ValueError, match="`points` must be in millimetres.*smaller than the priors' smallest"):
+        run(pts, nrm, prior, units="mm")
+
+
+def test_notes_say_when_normals_were_estimated(prior, scene):
+    pts, nrm, _ = scene
+    assert run(pts, nrm, prior).notes == []
+    notes = run(pts, None, prior).notes
+    assert len(notes) == 1 and "normals were not given: estimated them (Open3D" in notes[0]
+
+
+def test_cli_result_names_keep_the_input_suffix(prior, scene, tmp_path, capsys):
+    import open3d as o3d
+
+    pts, nrm, _ = scene
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
+    for suffix in (".ply", ".pcd"):
+        o3d.io.write_point_cloud(str(tmp_path / f"scene{suffix}"), pcd)
+    np.savez(tmp_path / "scene.npz", points=pts, normals=nrm)
+    quick = ["--prior", str(prior.weights.path), "--set", "init_count=[20]", "--set", "phase1_steps=2", "--quiet"]
+    for name in ("scene.ply", "scene.pcd", "scene.npz"):
+        assert main(["segment", str(tmp_path / name), *quick]) == 0
+    err = capsys.readouterr().err
+    # the .ply and .pcd carry no normals: each run says so, in one line
+    assert err.count("efem-np: note: normals were not given: estimated them") == 2 and "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.glob("*.result.npz")) == ["scene.pcd.result.npz", "scene.ply.result.npz",
+                                                                      "scene.result.npz"]
+
+
+def test_cli_makes_the_out_folder_and_names_a_folder_given_as_the_scene(prior, scene, tmp_path, capsys):
+    pts, nrm, _ = scene
+    np.savez(tmp_path / "scene.npz", points=pts, normals=nrm)
+    out = tmp_path / "new" / "deeper" / "r.npz"
+    assert main(["segment", str(tmp_path / "scene.npz"), "--prior", str(prior.weights.path), "--out", str(out),
+                 "--set", "init_count=[20]", "--set", "phase1_steps=2", "--quiet"]) == 0
+    assert out.is_file()
+    capsys.readouterr()
+    assert main(["segment", str(tmp_path), "--prior", str(prior.weights.path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"scene {tmp_path} is a folder; expected a file (segment-many takes folders)" in err
+
+
+def test_cli_millimetres_and_warnings_are_one_line_each(prior, scene, tmp_path, capsys):
+    pts, nrm, _ = scene
+    mm = pts * 1000.0
+    mm[5] = np.nan
+    np.savez(tmp_path / "mm.npz", points=mm, normals=nrm)
+    quick = ["--prior", str(prior.weights.path), "--set", "init_count=[20]", "--set", "phase1_steps=2", "--quiet"]
+    assert main(["segment", str(tmp_path / "mm.npz"), *quick]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("efem-np: error: The parameter `points` must be in metres") and "--units mm" in err
+    assert err.count("\n") == 1, err
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")   # as outside pytest, where warnings are not errors
+        assert main(["segment", str(tmp_path / "mm.npz"), *quick, "--units", "mm"]) == 0
+    err = capsys.readouterr().err
+    assert err == "efem-np: warning: segment: dropped 1 of %d points with NaN or inf coordinates or normals; " \
+                  "they are labelled background\n" % len(pts)
+    assert efem_np.io.read_result(tmp_path / "mm.result.npz")["labels"].shape == (len(pts),)
+
+
+def test_open3d_chatter_is_folded_into_our_error(tmp_path, capfd):
+    (tmp_path / "bad.ply").write_text("not a ply file\n")
+    with pytest.raises(ValueError, match=r"holds no points .*: RPly: Wrong magic number"):
+        efem_np.io.read_points(tmp_path / "bad.ply")
+    out, err = capfd.readouterr()
+    assert "RPly" not in err and "Open3D" not in out + err

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import trimesh
 
 from efem_np import shapes
 from efem_np.meshio import MeshSDF, normalize_mesh
@@ -41,3 +42,34 @@ def test_shipped_prior_reconstructs_a_held_out_shape(name):
     pred = prior.sdf(lat, q) <= 0
     iou = np.sum(truth & pred) / np.sum(truth | pred)
     assert iou >= MIN_IOU[name], f"{name}: IoU {iou:.3f} < {MIN_IOU[name]}"
+
+
+def _chamfer_percent(mesh, truth, rng):
+    """Symmetric Chamfer-L1 between two meshes' surfaces, in % of the truth's bbox diagonal."""
+    from scipy.spatial import cKDTree
+
+    a = trimesh.sample.sample_surface(mesh, 5000, seed=rng)[0]
+    b = trimesh.sample.sample_surface(truth, 5000, seed=rng)[0]
+    d = 0.5 * (cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
+    return 100.0 * d / float(np.linalg.norm(truth.extents))
+
+
+def test_encode_takes_a_whole_fused_scan():
+    """A 20k-point fused scan reconstructs about as well as the same scan cut to `n_points`.
+
+    Feeding all the points to the encoder's kNN graphs once gave Chamfer-L1 of 11-18 % of the
+    diagonal against about 2 % from `n_points` points: `encode` now resamples large clouds.
+    """
+    prior = load_prior("mug")
+    mesh = normalize_mesh(shapes.generate("mug", 3_000_001))[0]
+    rng = np.random.default_rng(2)
+    scan = np.concatenate(render_depth_views(mesh, 4, rng=rng))
+    assert len(scan) > 10 * prior.n_points
+    few = scan[rng.choice(len(scan), prior.n_points, replace=False)]
+    chamfer_few = _chamfer_percent(prior.mesh(prior.encode(few), resolution=64), mesh, rng)
+    chamfer_all = _chamfer_percent(prior.mesh(prior.encode(scan), resolution=64), mesh, rng)
+    assert chamfer_all <= 1.5 * chamfer_few + 0.5, (chamfer_all, chamfer_few)
+    # the subset is seeded: the same call gives the same latent
+    np.testing.assert_array_equal(prior.encode(scan, seed=5).z_so3, prior.encode(scan, seed=5).z_so3)
+    with pytest.raises(ValueError, match=r"`points` must hold at least 512 points.*got 100"):
+        prior.encode(scan[:100])
