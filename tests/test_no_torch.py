@@ -29,7 +29,7 @@ SCRIPT = textwrap.dedent("""
     err = io.StringIO()
     with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stderr(err):
         code = main(["train", "--category", "mug", "--cache", tmp, "--out", tmp + "/mug.npz"])
-    assert code == 1 and "needs the train extra" in err.getvalue(), (code, err.getvalue())
+    assert code == 2 and "train needs torch: pip install torch --index-url" in err.getvalue(), (code, err.getvalue())
     print("ok")
 """)
 
