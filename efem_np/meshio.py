@@ -109,7 +109,8 @@ def read_mesh(path, *, clean: bool = True) -> trimesh.Trimesh:
     except Exception as exc:  # trimesh raises many types (ValueError, KeyError, IndexError, ...)
         raise MeshReadError(f"could not read mesh file {str(p)!r}: {type(exc).__name__}: {exc}") from exc
     if not isinstance(loaded, trimesh.Trimesh):
-        raise MeshReadError(f"mesh file {str(p)!r} holds no triangle mesh (got {type(loaded).__name__})")
+        # older trimesh releases load a vertex-only file as a PointCloud, newer ones as an empty Trimesh
+        raise MeshReadError(f"mesh file {str(p)!r} holds no triangles (it reads as a {type(loaded).__name__})")
     if len(loaded.faces) == 0:
         raise MeshReadError(f"mesh file {str(p)!r} holds no triangles "
                             f"({len(loaded.vertices)} vertices: a point cloud or an empty file?)")

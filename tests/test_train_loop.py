@@ -477,8 +477,8 @@ def test_cli_train_without_torch_says_what_to_install(monkeypatch, capsys, tmp_p
     monkeypatch.setitem(sys.modules, "torch", None)  # `import torch` now raises ImportError
     code = cli.main(["train", "--category", "mug", "--cache", str(tmp_path), "--out", str(tmp_path / "m.npz")])
     err = capsys.readouterr().err.strip()
-    assert code == 1 and len(err.splitlines()) == 1
-    assert "needs the train extra: pip install torch==2.13.0" in err
+    assert code == 2 and len(err.splitlines()) == 1
+    assert "train needs torch: pip install torch --index-url https://download.pytorch.org/whl/cpu" in err
 
 
 def test_cli_train_bad_arguments(capsys, tmp_path):
