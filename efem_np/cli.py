@@ -497,7 +497,7 @@ def _cmd_make_scenes(args) -> int:
     if preview is None:
         preview = available("matplotlib")
         if not preview:
-            _note(f"no preview PNGs: they need matplotlib ({install_hint('viz')})")
+            _note(f"no preview PNGs: they need matplotlib: {install_hint('viz')}")
     done = make_scenes(args.category, args.setup, args.n, args.out, seed=args.seed, meshes=args.meshes,
                        preview=preview, progress=not args.quiet, n_objects=args.objects,
                        width=args.width, height=args.height)

@@ -30,7 +30,8 @@ def fit_sphere(points: np.ndarray):
     mean = p.mean(axis=1, keepdims=True)
     q = p - mean
     spread = np.sqrt((q ** 2).sum(axis=2).mean(axis=1))                      # (B,)
-    qn = q / spread[:, None, None]
+    # one point repeated has no spread: radius 0, as the real encoder gives scale 0 there
+    qn = q / np.where(spread > 0, spread, 1.0)[:, None, None]
     a = np.concatenate([2 * qn, np.ones(qn.shape[:2] + (1,))], axis=2)       # |q|² = 2 q·c + d
     b = (qn ** 2).sum(axis=2)
     centres, radii = np.zeros((len(p), 3)), np.zeros(len(p))

@@ -68,7 +68,7 @@ def test_make_scenes_default_works_without_matplotlib(tmp_path, monkeypatch, cap
             "--width", "160", "--height", "120", "--quiet"]
     assert cli.main(args) == 0
     captured = capsys.readouterr()
-    assert "efem-np: note: no preview PNGs: they need matplotlib (pip install 'efem_np[viz]'" in captured.err
+    assert "efem-np: note: no preview PNGs: they need matplotlib: pip install 'efem_np[viz]'" in captured.err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["scene_000.npz"]
     assert cli.main(args + ["--preview"]) == 2
     assert "--preview needs matplotlib" in capsys.readouterr().err
