@@ -296,3 +296,13 @@ def test_dev_scenes_follow_the_contract():
     for path in sorted((SHARED / "scenes").glob("*/*.npz")):
         scene = read_scene(path)
         assert len(scene["points"]) == len(scene["instance"]) and scene["categories"]
+
+
+def test_tree_draws_again_for_a_generated_mug_without_a_handle():
+    # scene seed 8 of mug/tree draws mug/seed_3191964, which has no handle; that used to fail the scene
+    from efem_np.scenes.layout import handle_hook
+    from efem_np.shapes import generate
+
+    scene = make_scene("mug", "tree", 8, **SMALL)
+    seeds = [int(str(name).rsplit("_", 1)[1]) for name in scene["object_names"]]
+    assert 3191964 not in seeds and all(handle_hook(generate("mug", s))[2] for s in seeds)

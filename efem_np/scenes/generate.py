@@ -18,7 +18,7 @@ import trimesh
 
 from .._validate import check_scalar
 from ._names import CATEGORIES, CHAIR_SETUPS, KITCHEN, SETUPS
-from .layout import layout_scene
+from .layout import handle_hook, layout_scene
 from .render import camera_rig, render_scene
 
 __all__ = ["CATEGORIES", "HELD_OUT_SEED", "make_scene", "make_scenes", "load_objects", "scene_defaults"]
@@ -121,6 +121,9 @@ def load_objects(meshes, category: str) -> list:
     raise TypeError(f"The parameter `meshes` must be None, a folder or a list of meshes; got {type(meshes).__name__}")
 
 
+_TREE_REDRAWS = 20
+
+
 def _procedural(category: str, rng) -> tuple:
     from ..shapes import generate
 
@@ -193,11 +196,24 @@ def make_scene(category: str, setup: str, seed: int, meshes=None, *, n_objects=N
     if meshes is not None:
         is_loaded = (isinstance(meshes, list) and meshes and isinstance(meshes[0], tuple) and len(meshes[0]) == 3)
         pool = meshes if is_loaded else load_objects(meshes, category)
+    hangs = (lambda mesh: handle_hook(mesh)[2]) if setup == "tree" else (lambda mesh: True)
+    if pool is not None and setup == "tree":
+        # a tree hangs mugs by their handles: cups without one cannot go on it
+        pool = [item for item in pool if hangs(item[2])]
+        if not pool:
+            raise ValueError("The tree setup hangs mugs by their handle; none of the meshes has a handle that "
+                             "sticks out of its body")
     chosen = []
     for _ in range(n):
         if pool is None:
             cat = KITCHEN[int(rng.integers(len(KITCHEN)))] if category == "kitchen" else category
             name, cat, mesh = _procedural(cat, rng)
+            # the generator makes some mugs without a handle: on a tree, draw another (the draws
+            # of every scene that never met one are unchanged)
+            for _ in range(_TREE_REDRAWS):
+                if hangs(mesh):
+                    break
+                name, cat, mesh = _procedural(cat, rng)
             chosen.append((name, cat, mesh, True))
         else:
             name, cat, mesh = pool[int(rng.integers(len(pool)))]
