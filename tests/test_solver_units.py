@@ -11,7 +11,7 @@ from efem_np.solver.joint import sample_joint
 from efem_np.solver.mstep import multinomial_rows, sample_independent
 from efem_np.solver.proposals import Pool, Ragged, Scene, init_pool
 from efem_np.solver.reject import pose_one, prepare_codebook, proper_procrustes, sample_surface
-from efem_np.solver.removal import duplicate_keep, inclusion_keep
+from efem_np.solver.removal import duplicate_keep, inclusion_keep, surface_overlap_keep
 
 
 def ragged(rows):
@@ -143,6 +143,38 @@ def test_inclusion_removes_contained_proposals_in_order():
     assert inclusion_keep(m, np.array([True, False, True]), 0.8).tolist() == [True, False, True]
 
 
+def _sphere(centre, radius, n=2000, seed=0):
+    d = np.random.default_rng(seed).normal(size=(n, 3))
+    return np.asarray(centre) + radius * d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def test_one_surface_fitted_twice_keeps_the_more_confident():
+    # scale 0.1 m per canonical unit, tolerance 0.1 canonical: surfaces within 1 cm count as shared
+    one = _sphere([0, 0, 0.05], 0.05)
+    shifted = _sphere([0, 0, 0.056], 0.05, seed=1)      # the same object, fitted 6 mm higher
+    touching = _sphere([0.1, 0, 0.05], 0.05, seed=2)    # a neighbour touching it
+    far = _sphere([1.0, 0, 0.05], 0.05, seed=3)
+    scales = np.full(4, 0.1)
+    keep, into = surface_overlap_keep([one, shifted, touching, far], scales, [0.5, 0.9, 0.7, 0.1], 0.5, 0.1)
+    assert keep.tolist() == [False, True, True, True] and into.tolist() == [1, -1, -1, -1]
+    # the decision follows the confidence, not the order
+    keep, into = surface_overlap_keep([shifted, one], scales[:2], [0.2, 0.3], 0.5, 0.1)
+    assert keep.tolist() == [False, True] and into.tolist() == [1, -1]
+    # 1 turns the rule off; an empty surface is never removed and removes nothing
+    assert surface_overlap_keep([one, shifted], scales[:2], [0.5, 0.9], 1.0, 0.1)[0].all()
+    assert surface_overlap_keep([np.zeros((0, 3)), one], scales[:2], [0.9, 0.5], 0.5, 0.1)[0].all()
+
+
+def test_one_surface_rule_against_a_brute_force_count():
+    a, b = _sphere([0, 0, 0], 0.05, 500), _sphere([0.03, 0, 0], 0.05, 500, seed=5)
+    gaps = np.linalg.norm(a[:, None] - b[None], axis=-1).min(axis=1)
+    share = np.mean(gaps < 0.1 * 0.1)
+    assert 0.05 < share < 0.95
+    for th in (share - 0.01, share + 0.01):
+        keep, _ = surface_overlap_keep([a, b], [0.1, 0.1], [0.1, 0.2], th, 0.1)
+        assert keep.tolist() == [share <= th, True]
+
+
 # -- joint phase -------------------------------------------------------------------------------------
 
 def test_joint_sampling_shares_points_by_score_times_weight():
@@ -229,6 +261,9 @@ def test_every_shipped_preset_loads_and_mirrors_the_reference():
     scannet = load_preset("chair_scannet")
     assert scannet.init_crop == "cylinder" and scannet.episodes == 3 and scannet.orientation_range == (0, 35)
     assert load_preset("chair").retrieval_k == (23, 1, 1) and load_preset("chair").n_store == 30000
+    # our addition, the same in every preset
+    assert {(load_preset(n).surface_overlap_th, load_preset(n).surface_overlap_tol) for n in preset_names()} == \
+        {(0.5, 0.1)}
 
 
 def test_preset_overrides_from_mapping_yaml_and_text(tmp_path):
@@ -266,3 +301,36 @@ def test_scaled_config_scales_lengths_only():
     cfg = load_preset("mug").scaled(2.0)
     assert cfg.init_radius == 0.14 and cfg.error_radius == 0.22 and cfg.scale_height == (0.03, 0.2)
     assert cfg.sdf_th == (0.1, 0.07) and cfg.coverage_sdf_th == 0.03
+
+
+def test_a_duplicate_gives_its_mask_to_the_instance_it_lies_on():
+    import trimesh
+
+    from efem_np.solver.solve import _merge_one_surface
+
+    def cand(z, score, mask):
+        mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.05).apply_translation([0, 0, z])
+        return dict(mesh=mesh, scale=0.1, score=score, mask=np.asarray(mask))
+
+    upper, lower, other = cand(0.056, 0.7, [5, 6, 7, 8]), cand(0.05, 0.5, [1, 2, 3, 5]), cand(0.3, 0.6, [20, 21])
+    out = _merge_one_surface([upper, lower, other], SolverConfig())
+    assert [c["score"] for c in out] == [0.7, 0.6]
+    assert out[0]["mask"].tolist() == [1, 2, 3, 5, 6, 7, 8] and out[1]["mask"].tolist() == [20, 21]
+
+
+def test_a_proposal_sampled_as_one_point_ends_without_a_warning(tmp_path):
+    from efem_np.solver.solve import _estimate, _Timer
+    from solver_helpers import make_sphere_prior, sphere_scene
+
+    prior = make_sphere_prior(tmp_path)
+    pts, nrm, _ = sphere_scene([(0.0, 0.0, 0.05)], table=0.15)
+    scene = Scene(pts, nrm)
+    pool = init_pool(scene, np.ones(len(pts), bool), 3, 0.07, "sphere", np.random.default_rng(0), 0, 0)
+    samples = np.stack([pool.support.row(k)[np.random.default_rng(k).integers(0, len(pool.support.row(k)),
+                                                                             prior.n_points)] for k in range(3)])
+    samples[1] = samples[1, 0]                   # what the joint M-step gives a proposal that owns no point
+    out = _estimate(scene, prior, pool, samples, SolverConfig(), 0, None, _Timer(), 14)
+    assert out.ids.tolist() == [pool.ids[0], pool.ids[2]] and len(out.inliers) == 2
+    samples[[0, 2]] = samples[1]
+    out = _estimate(scene, prior, pool, samples, SolverConfig(), 0, None, _Timer(), 14)
+    assert len(out) == 0 and len(out.inliers) == 0

@@ -21,6 +21,8 @@ dedup_sdf_th: 0.04
 joint_dedup_iou: 0.7
 joint_dedup_sdf_th: 0.04
 inclusion_th: 0.8
+surface_overlap_th: 0.5      # after the last rejection: drop an instance whose surface lies this much on a
+surface_overlap_tol: 0.1     # more confident one's, within this (canonical); not the authors' (1 = off)
 output_sdf_th: 0.05
 output_normal_th: 180.0
 stationary_sdf_th: 0.04

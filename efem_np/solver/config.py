@@ -67,6 +67,11 @@ class SolverConfig:
         Phase-1 duplicate removal: masks |sdf| < dedup_sdf_th, duplicates at IoU ≥ dedup_iou.
     joint_dedup_iou, joint_dedup_sdf_th, inclusion_th : float
         The same across all priors in phase 2, plus inclusion removal (contained share > inclusion_th).
+    surface_overlap_th, surface_overlap_tol : float
+        After the last rejection, an instance is removed when more than this share of its
+        reconstructed surface lies within ``surface_overlap_tol`` (canonical units) of a more
+        confident instance's surface (not in the authors' code; 1 turns it off). Like the joint
+        thresholds, taken from the first prior's config.
     output_sdf_th, output_normal_th : float
         Output mask: |sdf| < output_sdf_th and normal angle < output_normal_th.
     stationary_sdf_th, stationary_angle_th : float
@@ -127,6 +132,8 @@ class SolverConfig:
     joint_dedup_iou: float = 0.7
     joint_dedup_sdf_th: float = 0.04
     inclusion_th: float = 0.8
+    surface_overlap_th: float = 0.5
+    surface_overlap_tol: float = 0.1
     output_sdf_th: float = 0.04
     output_normal_th: float = 180.0
     stationary_sdf_th: float = 0.03

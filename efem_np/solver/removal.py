@@ -7,6 +7,14 @@
   (ties: the first in pool order). Phase 1 runs it per prior, phase 2 across all priors.
 - **inclusion** (phase 2): visited in pool order, an active i is removed when some other active j
   holds more than ``inclusion_th`` of B_i.
+- **one surface, two instances** (after the last rejection; not in the authors' code): visited by
+  confidence, an instance is removed when more than ``surface_overlap_th`` of its reconstructed
+  surface lies within ``surface_overlap_tol`` (canonical units, times the larger of the two
+  scales) of the surface of a more confident instance kept before it, and its mask joins that
+  instance's. Two solid objects cannot share most of their surface, so such a pair is one object
+  fitted twice. The mask tests above cannot see this case: two fits of one tall mug that settle on
+  its upper and lower parts share a third of their points (mask IoU 0.31, inclusion 0.54), while
+  their reconstructions coincide.
 
 Differences from the authors' code, on purpose: when every member of a group has S1 = 0 the
 authors' ``argmax`` over all proposals re-activates proposal 0 even if it is not in the group;
@@ -22,7 +30,7 @@ import numpy as np
 
 from .proposals import Pool
 
-__all__ = ["remove_small", "mask_matrix", "duplicate_keep", "inclusion_keep"]
+__all__ = ["remove_small", "mask_matrix", "duplicate_keep", "inclusion_keep", "surface_overlap_keep"]
 
 
 def remove_small(pool: Pool, min_size: int) -> np.ndarray:
@@ -82,3 +90,54 @@ def inclusion_keep(masks, active: np.ndarray, inclusion_th: float) -> np.ndarray
         if np.any(ratio[active] > inclusion_th):
             active[i] = False
     return active
+
+
+def surface_overlap_keep(surfaces, scales, scores, overlap_th: float, tol: float):
+    """The instances kept by the one-surface rule (see the module docstring).
+
+    Parameters
+    ----------
+    surfaces : list of (V_k, 3) arrays
+        Points on each instance's reconstructed surface, world frame (the mesh vertices: marching
+        cubes spaces them evenly). An empty one is never removed and removes nothing.
+    scales : (K,) float
+        World size of one canonical unit of each instance.
+    scores : (K,) float
+        Confidences; ties keep the earlier instance.
+    overlap_th, tol : float
+        Share of the surface, and distance in canonical units.
+
+    Returns
+    -------
+    keep : (K,) bool
+    into : (K,) int
+        For a removed instance, the kept one its surface lies on; −1 for kept ones.
+    """
+    from scipy.spatial import cKDTree
+
+    k = len(surfaces)
+    keep = np.ones(k, dtype=bool)
+    into = np.full(k, -1, dtype=np.int64)
+    if k < 2 or overlap_th >= 1.0:
+        return keep, into
+    order = np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable")
+    boxes = [(v.min(axis=0), v.max(axis=0)) if len(v) else None for v in surfaces]
+    trees: dict = {}
+    kept: list = []
+    for i in order:
+        if boxes[i] is None:
+            continue
+        for j in kept:
+            dist = tol * max(float(scales[i]), float(scales[j]))
+            lo, hi = boxes[i]
+            if np.any(lo > boxes[j][1] + dist) or np.any(hi < boxes[j][0] - dist):
+                continue
+            if j not in trees:
+                trees[j] = cKDTree(surfaces[j])
+            gap, _ = trees[j].query(surfaces[i], distance_upper_bound=dist)   # inf beyond `dist`
+            if np.mean(np.isfinite(gap)) > overlap_th:
+                keep[i], into[i] = False, j
+                break
+        if keep[i]:
+            kept.append(i)
+    return keep, into

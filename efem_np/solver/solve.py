@@ -12,9 +12,11 @@ For each episode:
    then per-proposal encoder and E-step, removal of small proposals, and duplicate + inclusion
    removal across all priors;
 5. rejection again if phase 2 ran (it recomputes meshes, poses and coverage at the final state);
-6. every surviving proposal is accepted: output mask |sdf| < ``output_sdf_th`` (and normal angle
-   < ``output_normal_th``) on its neighbourhood, confidence C = S1 · min(S2, δ_C) / δ_C. Its
-   points become unavailable to later episodes.
+6. every surviving proposal is an instance: output mask |sdf| < ``output_sdf_th`` (and normal
+   angle < ``output_normal_th``) on its neighbourhood, confidence C = S1 · min(S2, δ_C) / δ_C;
+7. an instance whose reconstructed surface mostly lies on a more confident one's is one object
+   fitted twice: it is dropped and its mask joins the other's (`efem_np.solver.removal`);
+8. the instances are accepted: their points become unavailable to later episodes.
 
 The step index used by the schedules is global (phase 2 continues the count of phase 1). Phase
 lengths, Ω_joint and the joint removal thresholds come from the first prior's config; everything
@@ -25,6 +27,7 @@ generator's state: every random number is drawn in Python, in an order fixed by 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
@@ -37,7 +40,7 @@ from .joint import sample_joint
 from .mstep import encode_pool, sample_independent
 from .proposals import Pool, Ragged, Scene, init_pool
 from .reject import prepare_codebook, reject_pool
-from .removal import duplicate_keep, inclusion_keep, mask_matrix, remove_small
+from .removal import duplicate_keep, inclusion_keep, mask_matrix, remove_small, surface_overlap_keep
 
 __all__ = ["SolverResult", "solve"]
 
@@ -115,6 +118,14 @@ def _codebook(prior) -> dict:
 def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_step) -> Pool:
     with timer("encode"):
         latent = encode_pool(prior, scene.points, samples)
+    # M-step samples that are one point drawn N_O times (a proposal that owns no point in the
+    # joint step gets only its best free one) encode to scale 0: no shape can be fitted to them,
+    # and the decoder would divide by that scale. Such a proposal ends here.
+    fit = np.isfinite(latent.scale) & (latent.scale > 0)
+    if not fit.all():
+        pool, samples, latent = pool.take(fit), samples[fit], latent[fit]
+        if not len(pool):
+            return dataclasses.replace(pool, latent=None, inliers=np.zeros(0, np.int64), s1=np.zeros(0))
     with timer("estep"):
         return e_step(scene, prior, pool, latent, samples, cfg, step, unavailable, last_step=last_step)
 
@@ -240,6 +251,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
 
             first_of_episode = len(accepted)
             with timer("accept"):
+                candidates = []
                 for pool in pools:
                     if not len(pool) or pool.latent is None or "coverage" not in pool.extra:
                         continue
@@ -247,20 +259,22 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
                     own = pool.support.owner()
                     with np.errstate(invalid="ignore"):
                         inside = (np.abs(pool.sdf) < cfg.output_sdf_th) & (pool.deg < cfg.output_normal_th)
+                    confidence = _confidence(pool, cfg)
                     for k in range(len(pool)):
-                        mask = pool.support.index[inside & (own == k)]
-                        s1, s2 = float(pool.s1[k]), float(pool.extra["coverage"][k])
-                        d = cfg.confidence_coverage_th
-                        accepted.append(dict(mask=mask, score=s1 * min(s2, d) / d, s1=s1, coverage=s2,
-                                             prior_index=pool.prior_index,
-                                             rotation=pool.extra["rotation"][k],
-                                             translation=pool.extra["translation"][k],
-                                             scale=pool.extra["scale"][k],
-                                             bbox_extents=pool.extra["bbox_extents"][k],
-                                             mesh=pool.extra["mesh"][k], latent=pool.latent[k],
-                                             matched=_shape_name(codebooks[pool.prior_index],
-                                                                 pool.extra["codebook_index"][k])))
-                        assigned[mask] = True
+                        candidates.append(dict(mask=pool.support.index[inside & (own == k)],
+                                               score=float(confidence[k]), s1=float(pool.s1[k]),
+                                               coverage=float(pool.extra["coverage"][k]),
+                                               prior_index=pool.prior_index,
+                                               rotation=pool.extra["rotation"][k],
+                                               translation=pool.extra["translation"][k],
+                                               scale=pool.extra["scale"][k],
+                                               bbox_extents=pool.extra["bbox_extents"][k],
+                                               mesh=pool.extra["mesh"][k], latent=pool.latent[k],
+                                               matched=_shape_name(codebooks[pool.prior_index],
+                                                                   pool.extra["codebook_index"][k])))
+                for c in _merge_one_surface(candidates, joint):
+                    accepted.append(c)
+                    assigned[c["mask"]] = True
             notify("accept", episode=episode, step=None, accepted=accepted[first_of_episode:])
     finally:
         bar.close()
@@ -293,6 +307,27 @@ def _reject(scene, priors, codebooks, pools, configs, rng):
         pool, keep = reject_pool(scene, priors[i], codebooks[i], pool, configs[i], rng)
         out.append(pool.take(keep))
     return out
+
+
+def _confidence(pool: Pool, cfg: SolverConfig) -> np.ndarray:
+    """C = S1 · min(S2, δ_C) / δ_C of every proposal of a rejected pool."""
+    d = cfg.confidence_coverage_th
+    return np.asarray(pool.s1, np.float64) * np.minimum(np.asarray(pool.extra["coverage"], np.float64), d) / d
+
+
+def _merge_one_surface(candidates: list, joint: SolverConfig) -> list:
+    """The candidates minus those whose surface mostly lies on a more confident one's; each
+    removed one's mask joins the one it lies on (both fitted the same object, each explaining a
+    part of its points: the union covers more of it than either)."""
+    if len(candidates) < 2:
+        return candidates
+    keep, into = surface_overlap_keep([np.asarray(c["mesh"].vertices, np.float64) for c in candidates],
+                                      [c["scale"] for c in candidates], [c["score"] for c in candidates],
+                                      joint.surface_overlap_th, joint.surface_overlap_tol)
+    for i in np.flatnonzero(~keep):
+        target = candidates[into[i]]
+        target["mask"] = np.union1d(target["mask"], candidates[i]["mask"])
+    return [c for c, k in zip(candidates, keep) if k]
 
 
 def _joint_removal(pools, joint: SolverConfig, n_points: int):
