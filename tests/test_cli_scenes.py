@@ -98,3 +98,13 @@ def test_eval_of_results_without_categories_is_class_agnostic_and_says_so(tmp_pa
     captured = capsys.readouterr()
     assert "efem-np: note: mug/z: 1 of 1 predictions carry no `categories`: scored class-agnostically" in captured.err
     assert json.loads(captured.out.strip().splitlines()[-1])["mean"]["ap"] == pytest.approx(1.0)
+
+
+def test_segment_help_states_units_and_the_shipped_priors(capsys):
+    from efem_np.prior import shipped_categories
+
+    with pytest.raises(SystemExit):
+        cli._build_parser().parse_args(["segment", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "in metres with Z up" in out and "--units {m,cm,mm}" in out
+    assert f"a shipped prior ({', '.join(shipped_categories())})" in out and "shared" not in out
