@@ -255,7 +255,7 @@ def evaluate(gt_scenes, predictions, *, class_agnostic: bool = False,
     if not isinstance(curves, (bool, np.bool_)):
         raise TypeError(f"The parameter `curves` must be a bool; got {type(curves).__name__}")
     notes = []
-    unlabelled = sum(1 for pred in predictions if pred.get("categories") is None)
+    unlabelled = sum(1 for pred in predictions if pred.get("categories") is None and len(np.asarray(pred["masks"])))
     if unlabelled and not class_agnostic:
         # A mask without a category can match no object of a named class: scoring it by class
         # would give AP 0 for a reason that has nothing to do with the masks.
