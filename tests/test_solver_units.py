@@ -334,3 +334,20 @@ def test_a_proposal_sampled_as_one_point_ends_without_a_warning(tmp_path):
     samples[[0, 2]] = samples[1]
     out = _estimate(scene, prior, pool, samples, SolverConfig(), 0, None, _Timer(), 14)
     assert len(out) == 0 and len(out.inliers) == 0
+
+
+def test_surfaces_that_meet_face_to_face_are_two_objects():
+    # a bowl nested in a bowl, as thin shells: the inner one's outside touches the outer one's
+    # inside with opposite normals; only same-facing points count as one surface
+    def shell(r_in, r_out, seed, shift=0.0):
+        a, b = _sphere([0, 0, shift], r_in, seed=seed), _sphere([0, 0, shift], r_out, seed=seed + 1)
+        return np.concatenate([a, b]), np.concatenate([-(a - [0, 0, shift]) / r_in, (b - [0, 0, shift]) / r_out])
+
+    (inner, n_inner), (outer, n_outer) = shell(0.045, 0.05, 0), shell(0.0505, 0.0555, 2)
+    args = ([inner, outer], [0.1, 0.1], [0.2, 0.9], 0.3, 0.03)
+    assert surface_overlap_keep(*args)[0].tolist() == [False, True]             # positions alone: merged
+    assert surface_overlap_keep(*args, normals=[n_inner, n_outer])[0].tolist() == [True, True]
+    # the outer shell fitted twice, 1 mm apart, faces the same way everywhere
+    again, n_again = shell(0.0505, 0.0555, 4, shift=0.001)
+    keep, into = surface_overlap_keep([again, outer], [0.1, 0.1], [0.2, 0.9], 0.5, 0.03, normals=[n_again, n_outer])
+    assert keep.tolist() == [False, True] and into.tolist() == [1, -1]

@@ -10,8 +10,8 @@
 - **one surface, two instances** (after the last rejection; not in the authors' code): visited by
   confidence, an instance is removed when more than ``surface_overlap_th`` of its reconstructed
   surface lies within ``surface_overlap_tol`` (canonical units, times the larger of the two
-  scales) of the surface of a more confident instance kept before it, and its mask joins that
-  instance's. Two solid objects cannot share most of their surface, so such a pair is one object
+  scales) of the surface of a more confident instance kept before it, facing the same way, and
+  its mask joins that instance's. Two solid objects cannot share most of their surface, so such a pair is one object
   fitted twice. The mask tests above cannot see this case: two fits of one tall mug that settle on
   its upper and lower parts share a third of their points (mask IoU 0.31, inclusion 0.54), while
   their reconstructions coincide.
@@ -92,7 +92,7 @@ def inclusion_keep(masks, active: np.ndarray, inclusion_th: float) -> np.ndarray
     return active
 
 
-def surface_overlap_keep(surfaces, scales, scores, overlap_th: float, tol: float):
+def surface_overlap_keep(surfaces, scales, scores, overlap_th: float, tol: float, normals=None):
     """The instances kept by the one-surface rule (see the module docstring).
 
     Parameters
@@ -100,6 +100,10 @@ def surface_overlap_keep(surfaces, scales, scores, overlap_th: float, tol: float
     surfaces : list of (V_k, 3) arrays
         Points on each instance's reconstructed surface, world frame (the mesh vertices: marching
         cubes spaces them evenly). An empty one is never removed and removes nothing.
+    normals : list of (V_k, 3) arrays, optional
+        Outward unit normals at those points. A point then counts as shared only where the other
+        surface's nearest point faces the same way: where two objects touch (nested bowls, a mug
+        on a mug) their surfaces meet with opposite normals, and that is no duplicate.
     scales : (K,) float
         World size of one canonical unit of each instance.
     scores : (K,) float
@@ -134,8 +138,13 @@ def surface_overlap_keep(surfaces, scales, scores, overlap_th: float, tol: float
                 continue
             if j not in trees:
                 trees[j] = cKDTree(surfaces[j])
-            gap, _ = trees[j].query(surfaces[i], distance_upper_bound=dist)   # inf beyond `dist`
-            if np.mean(np.isfinite(gap)) > overlap_th:
+            gap, nearest = trees[j].query(surfaces[i], distance_upper_bound=dist)   # inf beyond `dist`
+            shared = np.isfinite(gap)
+            if normals is not None:
+                facing = np.zeros(len(shared), dtype=bool)
+                facing[shared] = np.einsum("ij,ij->i", normals[i][shared], normals[j][nearest[shared]]) > 0
+                shared = facing
+            if np.mean(shared) > overlap_th:
                 keep[i], into[i] = False, j
                 break
         if keep[i]:
