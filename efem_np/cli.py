@@ -363,14 +363,18 @@ def _existing_file(path, what: str, *, hint: str = ""):
     return p
 
 
-def _shipped_names() -> str:
-    """The shipped prior names and the categories they cover, for help texts."""
+def _prior_names() -> list:
+    """The shipped prior names, then the categories only a multi-category prior covers (for help)."""
     try:
         from .prior import shipped_categories
 
-        return ", ".join(shipped_categories()) or "none shipped"
-    except Exception:  # noqa: BLE001  help must never fail
-        return "see efem-np info"
+        return shipped_categories()
+    except Exception:  # noqa: BLE001  help must never fail, even with a broken weights folder
+        return []
+
+
+def _shipped_names() -> str:
+    return ", ".join(_prior_names()) or "see efem-np info"
 
 
 # -- segment-many (a folder of scenes on a Dask cluster) -------------------------------------------
@@ -438,16 +442,6 @@ def _cmd_segment_many(args) -> int:
 
 # -- make-scenes, eval, baseline (the benchmark's scenes, scoring and classical baseline) --------
 
-def _prior_categories() -> set:
-    """Categories some shipped prior covers (kitchen counts for bowl, bottle, can and mug)."""
-    try:
-        from .prior import shipped_categories
-
-        return set(shipped_categories())
-    except Exception:  # noqa: BLE001  help must never fail
-        return set()
-
-
 def _add_make_scenes(subparsers) -> None:
     from .scenes._names import CATEGORIES, SETUPS  # names only: --help stays fast
 
@@ -457,10 +451,11 @@ def _add_make_scenes(subparsers) -> None:
                     "four virtual depth cameras, fused, voxel-downsampled, with camera-facing normals and "
                     "per-point instance / semantic ground truth. Writes DIR/scene_000.npz ... (the scene-file "
                     "contract) and a preview PNG per scene.")
+    without = [c for c in CATEGORIES if c not in _prior_names()]
     p.add_argument("--category", required=True, choices=CATEGORIES,
-                   help="object category (kitchen: bottles, bowls, cans and mugs together); "
-                        f"no prior ships for {', '.join(c for c in CATEGORIES if c not in _prior_categories())} "
-                        "(scenes for evaluating other methods only)")
+                   help="object category (kitchen: bottles, bowls, cans and mugs together)"
+                        + (f"; no prior ships for {', '.join(without)} (scenes for evaluating other methods only)"
+                           if without else ""))
     p.add_argument("--setup", required=True, type=str.lower, choices=SETUPS,
                    help="z, so3, pile, tree (mugs), box or shelf; chairs z, so3, pile")
     p.add_argument("--n", type=int, default=10, metavar="N", help="number of scenes (default: 10)")
