@@ -262,8 +262,8 @@ def test_every_shipped_preset_loads_and_mirrors_the_reference():
     assert scannet.init_crop == "cylinder" and scannet.episodes == 3 and scannet.orientation_range == (0, 35)
     assert load_preset("chair").retrieval_k == (23, 1, 1) and load_preset("chair").n_store == 30000
     # our addition, the same in every preset
-    assert {(load_preset(n).surface_overlap_th, load_preset(n).surface_overlap_tol) for n in preset_names()} == \
-        {(0.5, 0.1)}
+    assert {(c.surface_overlap_th, c.surface_overlap_tol, c.surface_overlap_points)
+            for c in map(load_preset, preset_names())} == {(0.5, 0.1, 0.3)}
 
 
 def test_preset_overrides_from_mapping_yaml_and_text(tmp_path):
@@ -312,10 +312,13 @@ def test_a_duplicate_gives_its_mask_to_the_instance_it_lies_on():
         mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.05).apply_translation([0, 0, z])
         return dict(mesh=mesh, scale=0.1, score=score, mask=np.asarray(mask))
 
-    upper, lower, other = cand(0.056, 0.7, [5, 6, 7, 8]), cand(0.05, 0.5, [1, 2, 3, 5]), cand(0.3, 0.6, [20, 21])
+    upper, lower, other = cand(0.056, 0.7, [5, 6, 7, 8]), cand(0.05, 0.5, [1, 2, 5, 6]), cand(0.3, 0.6, [20, 21])
     out = _merge_one_surface([upper, lower, other], SolverConfig())
     assert [c["score"] for c in out] == [0.7, 0.6]
-    assert out[0]["mask"].tolist() == [1, 2, 3, 5, 6, 7, 8] and out[1]["mask"].tolist() == [20, 21]
+    assert out[0]["mask"].tolist() == [1, 2, 5, 6, 7, 8] and out[1]["mask"].tolist() == [20, 21]
+    # sharing fewer of its points than surface_overlap_points (0.3): two objects, both kept
+    upper, lower = cand(0.056, 0.7, [5, 6, 7, 8]), cand(0.05, 0.5, [1, 2, 3, 5])
+    assert len(_merge_one_surface([upper, lower, other], SolverConfig())) == 3
 
 
 def test_a_proposal_sampled_as_one_point_ends_without_a_warning(tmp_path):
@@ -336,18 +339,17 @@ def test_a_proposal_sampled_as_one_point_ends_without_a_warning(tmp_path):
     assert len(out) == 0 and len(out.inliers) == 0
 
 
-def test_surfaces_that_meet_face_to_face_are_two_objects():
-    # a bowl nested in a bowl, as thin shells: the inner one's outside touches the outer one's
-    # inside with opposite normals; only same-facing points count as one surface
-    def shell(r_in, r_out, seed, shift=0.0):
-        a, b = _sphere([0, 0, shift], r_in, seed=seed), _sphere([0, 0, shift], r_out, seed=seed + 1)
-        return np.concatenate([a, b]), np.concatenate([-(a - [0, 0, shift]) / r_in, (b - [0, 0, shift]) / r_out])
+def test_thin_walls_that_touch_are_two_objects_because_each_sees_its_own_points():
+    # a bowl nested in a bowl, as thin shells a wall's thickness apart: their surfaces are close
+    # everywhere, but the points each one explains are its own
+    def shell(r_in, r_out, seed):
+        return np.concatenate([_sphere([0, 0, 0], r_in, seed=seed), _sphere([0, 0, 0], r_out, seed=seed + 1)])
 
-    (inner, n_inner), (outer, n_outer) = shell(0.045, 0.05, 0), shell(0.0505, 0.0555, 2)
-    args = ([inner, outer], [0.1, 0.1], [0.2, 0.9], 0.3, 0.03)
-    assert surface_overlap_keep(*args)[0].tolist() == [False, True]             # positions alone: merged
-    assert surface_overlap_keep(*args, normals=[n_inner, n_outer])[0].tolist() == [True, True]
-    # the outer shell fitted twice, 1 mm apart, faces the same way everywhere
-    again, n_again = shell(0.0505, 0.0555, 4, shift=0.001)
-    keep, into = surface_overlap_keep([again, outer], [0.1, 0.1], [0.2, 0.9], 0.5, 0.03, normals=[n_again, n_outer])
+    inner, outer = shell(0.045, 0.05, 0), shell(0.0505, 0.0555, 2)
+    args = ([inner, outer], [0.1, 0.1], [0.2, 0.9], 0.5, 0.1)
+    assert surface_overlap_keep(*args)[0].tolist() == [False, True]              # surfaces alone: merged
+    own = [np.arange(0, 500), np.arange(480, 1500)]                                # 20 of 500 points shared
+    assert surface_overlap_keep(*args, masks=own, points_th=0.3)[0].tolist() == [True, True]
+    split = [np.arange(0, 500), np.arange(250, 1500)]                              # half its points: one object
+    keep, into = surface_overlap_keep(*args, masks=split, points_th=0.3)
     assert keep.tolist() == [False, True] and into.tolist() == [1, -1]

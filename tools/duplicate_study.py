@@ -3,9 +3,9 @@
 Segments each scene with the one-surface rule turned off (``surface_overlap_th = 1``) and, for
 every pair of accepted instances whose reconstructions come near each other, prints the share of
 the less confident one's surface that lies within `--tol` (canonical units x the larger scale) of
-the other's (by position, and counting only points whose nearest point on the other surface faces
-the same way, which is what the rule uses), and whether the two are one ground-truth object (each
-has its best IoU, > 0.25, with the same object) or two. A threshold on that share that removes every "same" pair and no
+the other's, the share of its scene points that are the other's too (the rule needs both above
+`surface_overlap_th` and `surface_overlap_points`), and whether the two are one ground-truth
+object (each has its best IoU, > 0.25, with the same object) or two. A threshold on that share that removes every "same" pair and no
 "different" one is what `surface_overlap_th` should be.
 
     python tools/duplicate_study.py SCENE.npz [SCENE.npz ...] [--prior mug] [--json out.json]
@@ -50,7 +50,6 @@ def study(path, prior=None, tol=0.1, seed=0):
                           preset={"surface_overlap_th": 1.0})
     seconds = time.perf_counter() - start
     verts = [np.asarray(m.vertices, np.float64) for m in seg.meshes]
-    normals = [np.asarray(m.vertex_normals, np.float64) if len(m.faces) else np.zeros((0, 3)) for m in seg.meshes]
     matches = [_best_object(seg.masks[k], scene["instance"]) for k in range(len(seg))]
     pairs = []
     for i in range(len(seg)):              # most confident first: j < i is the more confident one
@@ -58,17 +57,15 @@ def study(path, prior=None, tol=0.1, seed=0):
             if not len(verts[i]) or not len(verts[j]):
                 continue
             dist = tol * max(seg.scales[i], seg.scales[j])
-            gap, nearest = cKDTree(verts[j]).query(verts[i], distance_upper_bound=dist)
-            near = np.isfinite(gap)
-            share = float(np.mean(near))
+            gap, _ = cKDTree(verts[j]).query(verts[i], distance_upper_bound=dist)
+            share = float(np.mean(np.isfinite(gap)))
             if share == 0.0:
                 continue
-            facing = np.zeros(len(near), dtype=bool)
-            facing[near] = np.einsum("ij,ij->i", normals[i][near], normals[j][nearest[near]]) > 0
+            points = float(np.sum(seg.masks[i] & seg.masks[j]) / max(1, np.sum(seg.masks[i])))
             (oi, ii), (oj, ij) = matches[i], matches[j]
             same = oi == oj and oi >= 0 and ii > 0.25 and ij > 0.25
             pairs.append({"less_confident": i, "more_confident": j, "share": share,
-                          "facing_share": float(np.mean(facing)), "same_object": bool(same),
+                          "points_share": points, "same_object": bool(same),
                           "objects": [oi, oj],
                           "ious": [ii, ij], "scores": [float(seg.scores[i]), float(seg.scores[j])]})
     return {"scene": str(path), "prior": prior, "instances": len(seg), "objects": int(scene["instance"].max()) + 1,
@@ -90,13 +87,13 @@ def main(argv=None):
               flush=True)
         for p in rec["pairs"]:
             print(f"  {p['less_confident']} on {p['more_confident']}: share {p['share']:.2f} "
-                  f"(facing {p['facing_share']:.2f})  objects {p['objects'][0]}/{p['objects'][1]}  "
+                  f"points {p['points_share']:.2f}  objects {p['objects'][0]}/{p['objects'][1]}  "
                   f"{'SAME object' if p['same_object'] else 'different objects'}  IoU {p['ious'][0]:.2f}/"
                   f"{p['ious'][1]:.2f}  scores {p['scores'][0]:.2f}/{p['scores'][1]:.2f}", flush=True)
         if args.json:
             with open(args.json, "w") as f:
                 json.dump(records, f, indent=1)
-    for key in ("share", "facing_share"):
+    for key in ("share", "points_share"):
         same = [p[key] for r in records for p in r["pairs"] if p["same_object"]]
         diff = [p[key] for r in records for p in r["pairs"] if not p["same_object"]]
         print(f"{key}: same-object pairs {len(same)}: {sorted(np.round(same, 2).tolist())}; different-object "

@@ -23,6 +23,7 @@ joint_dedup_sdf_th: 0.04
 inclusion_th: 0.8
 surface_overlap_th: 0.5      # after the last rejection: drop an instance whose surface lies this much on a
 surface_overlap_tol: 0.1     # more confident one's, within this (canonical); not the authors' (1 = off)
+surface_overlap_points: 0.3  # ... and this share of its points are that one's too
 output_sdf_th: 0.05
 output_normal_th: 180.0
 stationary_sdf_th: 0.04

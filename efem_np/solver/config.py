@@ -67,11 +67,13 @@ class SolverConfig:
         Phase-1 duplicate removal: masks |sdf| < dedup_sdf_th, duplicates at IoU ≥ dedup_iou.
     joint_dedup_iou, joint_dedup_sdf_th, inclusion_th : float
         The same across all priors in phase 2, plus inclusion removal (contained share > inclusion_th).
-    surface_overlap_th, surface_overlap_tol : float
-        After the last rejection, an instance is removed when more than this share of its
-        reconstructed surface lies within ``surface_overlap_tol`` (canonical units) of a more
-        confident instance's surface (not in the authors' code; 1 turns it off). Like the joint
-        thresholds, taken from the first prior's config.
+    surface_overlap_th, surface_overlap_tol, surface_overlap_points : float
+        After the last rejection, an instance is removed (its mask joining the other's) when more
+        than ``surface_overlap_th`` of its reconstructed surface lies within
+        ``surface_overlap_tol`` (canonical units) of a more confident instance's surface and more
+        than ``surface_overlap_points`` of its points are that instance's too (not in the
+        authors' code; ``surface_overlap_th`` 1 turns it off). Like the joint thresholds, taken
+        from the first prior's config.
     output_sdf_th, output_normal_th : float
         Output mask: |sdf| < output_sdf_th and normal angle < output_normal_th.
     stationary_sdf_th, stationary_angle_th : float
@@ -134,6 +136,7 @@ class SolverConfig:
     inclusion_th: float = 0.8
     surface_overlap_th: float = 0.5
     surface_overlap_tol: float = 0.1
+    surface_overlap_points: float = 0.3
     output_sdf_th: float = 0.04
     output_normal_th: float = 180.0
     stationary_sdf_th: float = 0.03

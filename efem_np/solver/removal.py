@@ -10,8 +10,9 @@
 - **one surface, two instances** (after the last rejection; not in the authors' code): visited by
   confidence, an instance is removed when more than ``surface_overlap_th`` of its reconstructed
   surface lies within ``surface_overlap_tol`` (canonical units, times the larger of the two
-  scales) of the surface of a more confident instance kept before it, facing the same way, and
-  its mask joins that instance's. Two solid objects cannot share most of their surface, so such a pair is one object
+  scales) of the surface of a more confident instance kept before it, and more than
+  ``surface_overlap_points`` of its points are that instance's too; its mask then joins that
+  instance's. Two solid objects cannot share most of their surface, so such a pair is one object
   fitted twice. The mask tests above cannot see this case: two fits of one tall mug that settle on
   its upper and lower parts share a third of their points (mask IoU 0.31, inclusion 0.54), while
   their reconstructions coincide.
@@ -92,7 +93,8 @@ def inclusion_keep(masks, active: np.ndarray, inclusion_th: float) -> np.ndarray
     return active
 
 
-def surface_overlap_keep(surfaces, scales, scores, overlap_th: float, tol: float, normals=None):
+def surface_overlap_keep(surfaces, scales, scores, overlap_th: float, tol: float, masks=None,
+                         points_th: float = 0.0):
     """The instances kept by the one-surface rule (see the module docstring).
 
     Parameters
@@ -100,10 +102,12 @@ def surface_overlap_keep(surfaces, scales, scores, overlap_th: float, tol: float
     surfaces : list of (V_k, 3) arrays
         Points on each instance's reconstructed surface, world frame (the mesh vertices: marching
         cubes spaces them evenly). An empty one is never removed and removes nothing.
-    normals : list of (V_k, 3) arrays, optional
-        Outward unit normals at those points. A point then counts as shared only where the other
-        surface's nearest point faces the same way: where two objects touch (nested bowls, a mug
-        on a mug) their surfaces meet with opposite normals, and that is no duplicate.
+    masks : list of int arrays, optional
+        Each instance's scene points. With `points_th`, a pair is one object only if also more
+        than that share of the weaker instance's points are the stronger one's: thin-walled
+        objects that touch, a bowl nested in a bowl, have surfaces a wall's thickness apart but
+        each sees its own points.
+    points_th : float
     scales : (K,) float
         World size of one canonical unit of each instance.
     scores : (K,) float
@@ -138,13 +142,12 @@ def surface_overlap_keep(surfaces, scales, scores, overlap_th: float, tol: float
                 continue
             if j not in trees:
                 trees[j] = cKDTree(surfaces[j])
-            gap, nearest = trees[j].query(surfaces[i], distance_upper_bound=dist)   # inf beyond `dist`
-            shared = np.isfinite(gap)
-            if normals is not None:
-                facing = np.zeros(len(shared), dtype=bool)
-                facing[shared] = np.einsum("ij,ij->i", normals[i][shared], normals[j][nearest[shared]]) > 0
-                shared = facing
-            if np.mean(shared) > overlap_th:
+            if masks is not None and points_th > 0:
+                common = len(np.intersect1d(masks[i], masks[j], assume_unique=True))
+                if common <= points_th * max(len(masks[i]), 1):
+                    continue
+            gap, _ = trees[j].query(surfaces[i], distance_upper_bound=dist)   # inf beyond `dist`
+            if np.mean(np.isfinite(gap)) > overlap_th:
                 keep[i], into[i] = False, j
                 break
         if keep[i]:

@@ -321,12 +321,10 @@ def _merge_one_surface(candidates: list, joint: SolverConfig) -> list:
     part of its points: the union covers more of it than either)."""
     if len(candidates) < 2:
         return candidates
-    meshes = [c["mesh"] for c in candidates]
-    keep, into = surface_overlap_keep([np.asarray(m.vertices, np.float64) for m in meshes],
+    keep, into = surface_overlap_keep([np.asarray(c["mesh"].vertices, np.float64) for c in candidates],
                                       [c["scale"] for c in candidates], [c["score"] for c in candidates],
                                       joint.surface_overlap_th, joint.surface_overlap_tol,
-                                      normals=[np.asarray(m.vertex_normals, np.float64) if len(m.faces)
-                                               else np.zeros((len(m.vertices), 3)) for m in meshes])
+                                      masks=[c["mask"] for c in candidates], points_th=joint.surface_overlap_points)
     for i in np.flatnonzero(~keep):
         target = candidates[into[i]]
         target["mask"] = np.union1d(target["mask"], candidates[i]["mask"])
