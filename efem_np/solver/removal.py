@@ -102,18 +102,18 @@ def surface_overlap_keep(surfaces, scales, scores, overlap_th: float, tol: float
     surfaces : list of (V_k, 3) arrays
         Points on each instance's reconstructed surface, world frame (the mesh vertices: marching
         cubes spaces them evenly). An empty one is never removed and removes nothing.
-    masks : list of int arrays, optional
-        Each instance's scene points. With `points_th`, a pair is one object only if also more
-        than that share of the weaker instance's points are the stronger one's: thin-walled
-        objects that touch, a bowl nested in a bowl, have surfaces a wall's thickness apart but
-        each sees its own points.
-    points_th : float
     scales : (K,) float
         World size of one canonical unit of each instance.
     scores : (K,) float
         Confidences; ties keep the earlier instance.
     overlap_th, tol : float
         Share of the surface, and distance in canonical units.
+    masks : list of sorted unique int arrays, optional
+        Each instance's scene points.
+    points_th : float
+        With `masks`, a pair is one object only if also more than this share of the weaker
+        instance's points are the stronger one's: thin-walled objects that touch, a bowl nested
+        in a bowl, have surfaces a wall's thickness apart, but each sees its own points.
 
     Returns
     -------
@@ -140,12 +140,12 @@ def surface_overlap_keep(surfaces, scales, scores, overlap_th: float, tol: float
             lo, hi = boxes[i]
             if np.any(lo > boxes[j][1] + dist) or np.any(hi < boxes[j][0] - dist):
                 continue
-            if j not in trees:
-                trees[j] = cKDTree(surfaces[j])
             if masks is not None and points_th > 0:
                 common = len(np.intersect1d(masks[i], masks[j], assume_unique=True))
                 if common <= points_th * max(len(masks[i]), 1):
                     continue
+            if j not in trees:
+                trees[j] = cKDTree(surfaces[j])
             gap, _ = trees[j].query(surfaces[i], distance_upper_bound=dist)   # inf beyond `dist`
             if np.mean(np.isfinite(gap)) > overlap_th:
                 keep[i], into[i] = False, j
