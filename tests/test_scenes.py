@@ -105,8 +105,8 @@ def _world(objects, placements):
 def _min_gap(a: trimesh.Trimesh, b: trimesh.Trimesh) -> float:
     from scipy.spatial import cKDTree
 
-    pa = a.sample(3000, seed=0) if hasattr(a, "sample") else a.vertices
-    return float(cKDTree(b.sample(3000, seed=1)).query(pa)[0].min())
+    pa = trimesh.sample.sample_surface(a, 3000, seed=0)[0] if hasattr(a, "faces") else a.vertices
+    return float(cKDTree(trimesh.sample.sample_surface(b, 3000, seed=1)[0]).query(pa)[0].min())
 
 
 def _inside_fraction(a: trimesh.Trimesh, b: trimesh.Trimesh) -> float:
@@ -115,7 +115,7 @@ def _inside_fraction(a: trimesh.Trimesh, b: trimesh.Trimesh) -> float:
 
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(np.asarray(a.vertices, np.float32)), o3d.core.Tensor(a.faces.astype(np.uint32)))
-    occ = scene.compute_occupancy(o3d.core.Tensor(b.sample(3000, seed=2).astype(np.float32))).numpy()
+    occ = scene.compute_occupancy(o3d.core.Tensor(trimesh.sample.sample_surface(b, 3000, seed=2)[0].astype(np.float32))).numpy()
     return float(occ.mean())
 
 

@@ -55,7 +55,9 @@ def random_prior(width: float, folder: Path):
     clouds = []
     for seed in range(32):
         mesh = generate("mug", seed=4_000_000 + seed)
-        pts = np.asarray(mesh.sample(5000, seed=seed), dtype=np.float64)
+        import trimesh
+
+        pts = np.asarray(trimesh.sample.sample_surface(mesh, 5000, seed=seed)[0], dtype=np.float64)
         ext = mesh.extents.max()
         clouds.append((pts - mesh.bounds.mean(axis=0)) / ext)
     fewer = np.stack([c[rng.integers(0, 5000, cfg.n_points)] for c in clouds])
