@@ -21,7 +21,11 @@ Input handling, decided once here:
   above the scene's centroid (along ``up_axis``), as for a camera looking down at a table. On the
   development scenes this agrees in sign with the true outward normals for ~80 % of all points
   (~70 % of object points); Open3D's ``orient_normals_consistent_tangent_plane`` took 3–4 s and
-  was no better (53–73 % on objects). Give normals when you have them.
+  was no better (53–73 % on objects). Give normals when you have them; `Segmentation.notes` says
+  when they were estimated.
+- **Units**: coordinates are metres (`units` converts cm and mm in, and the result's lengths back
+  out). A scene too sparse for the priors' largest objects to span a few point spacings, or
+  smaller than their smallest object, is refused with the unit it looks like.
 - **Order**: the solver works on the points sorted lexicographically by (point, normal), and maps
   its results back, so permuting the input permutes the labels and masks and changes nothing else.
 - Inputs are never modified.
