@@ -1,13 +1,13 @@
 """Optional dependencies (the setup.cfg extras): one error type, one message per extra.
 
-Every place that needs an optional package asks `require`, so a missing one always gives the same
+Every place that needs an optional package asks `require` (or `available`, where it can go on
+without one), so a missing one always gives the same
 `MissingExtraError` naming the pip line that fixes it, and the command line turns it into exit
 code 2 with that one line.
 """
 
 from __future__ import annotations
 
-import importlib
 import importlib.util
 
 __all__ = ["MissingExtraError", "require", "available", "install_hint"]
@@ -20,7 +20,6 @@ _INSTALL = {
     # of several GB. Where no local CPU wheel is at hand, PyTorch's own CPU index serves one.
     "train": ("pip install torch --index-url https://download.pytorch.org/whl/cpu (a CPU build; plain "
               "`pip install torch` pulls a multi-GB CUDA build on Linux), then pip install 'efem_np[train]'"),
-    "notebooks": "pip install 'efem_np[notebooks]'",
 }
 
 
@@ -41,13 +40,14 @@ def available(module: str) -> bool:
         return False
 
 
-def require(module: str, extra: str, purpose: str):
-    """Import and return `module`, or raise `MissingExtraError` saying that `purpose` needs `extra`.
+def require(module: str, extra: str, who: str, *, shown: str | None = None) -> None:
+    """Raise `MissingExtraError` ("<who> needs <shown or module>: <pip line>") unless `module` is there.
+
+    The module is looked up, not imported: the caller imports it where it is used.
 
     Examples
     --------
-    >>> mpl = require("matplotlib", "viz", "drawing pictures")   # doctest: +SKIP
+    >>> require("matplotlib", "viz", "--png")   # doctest: +SKIP
     """
     if not available(module):
-        raise MissingExtraError(f"{purpose} needs {module}: {install_hint(extra)}")
-    return importlib.import_module(module)
+        raise MissingExtraError(f"{who} needs {shown or module}: {install_hint(extra)}")

@@ -205,11 +205,10 @@ def _cmd_train(args) -> int:
     import os
     from pathlib import Path
 
-    from ._extras import MissingExtraError, available, install_hint
+    from ._extras import require
 
     # Looked up, not imported here: torch belongs to efem_np.train only.
-    if not available("torch"):
-        raise MissingExtraError(f"{PROG} train needs torch: {install_hint('train')}")
+    require("torch", "train", f"{PROG} train")
     from .train.loop import TrainConfig, train
 
     if args.batch < 1:
@@ -304,13 +303,12 @@ def _cmd_segment(args) -> int:
     if args.seed < 0:
         raise ValueError(f"--seed must be >= 0; got {args.seed}")
     if args.png is not None:
-        from ._extras import MissingExtraError, available, install_hint
+        from ._extras import require
 
         png = Path(args.png)
         if png.suffix.lower() != ".png":
             raise ValueError(f"--png must be a .png file; got {args.png!r}")
-        if not available("matplotlib"):
-            raise MissingExtraError(f"--png needs matplotlib: {install_hint('viz')}")
+        require("matplotlib", "viz", "--png")
     overrides = dict(parse_override(text) for text in args.settings)
     preset = load_preset(args.preset, overrides) if args.preset else (overrides or None)
     seg = segment(scene, priors=tuple(args.prior or ("mug",)), preset=preset, seed=args.seed,
@@ -413,11 +411,10 @@ def _add_segment_many(subparsers) -> None:
 
 
 def _cmd_segment_many(args) -> int:
-    from ._extras import MissingExtraError, available, install_hint
+    from ._extras import require
     from .solver.config import load_preset, parse_override
 
-    if not available("distributed"):
-        raise MissingExtraError(f"segment-many needs dask.distributed: {install_hint('batch')}")
+    require("distributed", "batch", "segment-many", shown="dask.distributed")
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers must be >= 1; got {args.workers}")
     if args.threads_per_worker < 1:
@@ -477,7 +474,7 @@ def _add_make_scenes(subparsers) -> None:
 def _cmd_make_scenes(args) -> int:
     import os
 
-    from ._extras import MissingExtraError, available, install_hint
+    from ._extras import available, install_hint, require
     from .scenes.generate import make_scenes
 
     if args.n < 1:
@@ -487,8 +484,8 @@ def _cmd_make_scenes(args) -> int:
     if args.meshes is not None and not os.path.isdir(args.meshes):
         raise FileNotFoundError(f"--meshes folder {args.meshes} does not exist")
     preview = args.preview
-    if preview and not available("matplotlib"):
-        raise MissingExtraError(f"--preview needs matplotlib: {install_hint('viz')}")
+    if preview:
+        require("matplotlib", "viz", "--preview")
     if preview is None:
         preview = available("matplotlib")
         if not preview:
