@@ -490,6 +490,34 @@ def test_cli_train_bad_arguments(capsys, tmp_path):
     assert cli.main(args[:-1] + [str(tmp_path / "m.pt")]) == 2
     assert ".npz" in capsys.readouterr().err
     assert cli.main(["train", "--category", "table"]) == 2
+    capsys.readouterr()
+    for bad, said in ((["--set", "w_bogus=1"], "FIELD one of"), (["--set", "w_sign"], "FIELD=VALUE"),
+                      (["--set", "clean_iterations=1.5"], "clean_iterations must be an integer"),
+                      (["--set", "w_sign=-1"], "w_sign")):
+        assert cli.main(args + bad) == 2, bad
+        err = capsys.readouterr().err
+        assert said in err and err.count("\n") == 1 and "Traceback" not in err, err
+
+
+def test_train_device_is_checked_and_cpu_is_explicit(caches, tmp_path, capsys):
+    train_cache, val_cache = caches
+    cfg = tiny_cfg(iterations=2, codebook=False)
+    for bad, said in (("gpu", "must name a torch device"), ("mps", "'cpu' or 'cuda"),
+                      *((("cuda", "sees no CUDA GPU"),) if not torch.cuda.is_available() else ())):
+        with pytest.raises(ValueError, match=said):
+            train(train_cache, val_cache, tmp_path / bad, cfg, progress=False, threads=1, device=bad)
+        assert not (tmp_path / bad).exists()  # refused before anything is written
+    a = train(train_cache, val_cache, tmp_path / "a", cfg, progress=False, threads=1, export=False)
+    b = train(train_cache, val_cache, tmp_path / "b", cfg, progress=False, threads=1, export=False,
+              device=torch.device("cpu"))
+    for k, v in load_checkpoint(a.checkpoint_path)["model"].items():
+        assert torch.equal(v, load_checkpoint(b.checkpoint_path)["model"][k]), k
+    if not torch.cuda.is_available():
+        args = ["train", "--category", "mug", "--cache", str(tmp_path), "--out", str(tmp_path / "m.npz"),
+                "--device", "cuda"]
+        assert cli.main(args) == 2
+        err = capsys.readouterr().err
+        assert "CUDA" in err and err.count("\n") == 1
 
 
 def test_shape_stream_balances_classes():
@@ -643,3 +671,98 @@ def test_export_checkpoint_current_and_best(caches, tmp_path):
     assert load_codebook(current)["pcl"].shape == (3, 200, 3)
     with pytest.raises(ValueError, match="`model`"):
         export_checkpoint(res.checkpoint_path, train_cache, tmp_path / "x.npz", model="last")
+
+
+# -- recipe levers beyond the authors' loss -------------------------------------------------------------
+def test_sign_term_is_zero_only_for_confident_right_signs():
+    from efem_np.train.loop import _extra_losses
+
+    cfg = tiny_cfg(w_sign=1.0, sign_margin=0.01)
+    gt = torch.tensor([[0.05, -0.05, 0.004, -0.004]])
+    right = {"sdf": torch.tensor([[0.02, -0.02, 0.004, -0.005]])}
+    assert float(_extra_losses(right, gt, cfg)["sign"]) == 0.0
+    # a wrong sign costs its size plus the margin; a right sign below the margin costs the shortfall
+    wrong = {"sdf": torch.tensor([[-0.01, -0.02, 0.004, -0.005]])}
+    assert float(_extra_losses(wrong, gt, cfg)["sign"]) == pytest.approx(0.02 / 4)
+    short = {"sdf": torch.tensor([[0.004, -0.02, 0.004, -0.005]])}
+    assert float(_extra_losses(short, gt, cfg)["sign"]) == pytest.approx(0.006 / 4)
+    assert _extra_losses(right, gt, tiny_cfg()) == {}
+
+
+def test_consistency_pairs_draw_each_shape_twice_with_other_views(caches):
+    from efem_np.train.loop import _extra_losses
+
+    train_cache, _ = caches
+    shapes = train_cache.items
+    clean = tiny_cfg().augment.replace(augment=False)  # views + noise only, so points lie near their surface
+    cfg = tiny_cfg(batch_size=4, w_consistency=1.0, augment=clean)
+    stream = _ShapeStream(len(shapes), cfg.batch_size, cfg.seed)
+    pts, _, _, _ = _batch(shapes, [s["surface"] for s in shapes], stream, cfg, 0)
+    idx = stream.indices(0)
+    plain = _batch(shapes, [s["surface"] for s in shapes], stream, tiny_cfg(batch_size=4, augment=clean), 0)[0]
+    assert torch.equal(pts[:2], plain[:2])  # the first half is the plain batch's first half
+    assert not torch.equal(pts[:2], pts[2:])  # same shapes, other samplings
+    # each pair holds points of one shape: the nearest surface point of its own shape is close
+    def median_distance(p, shape):
+        return np.median(np.linalg.norm(p.numpy()[:50, None] - np.asarray(shape["surface"])[None], axis=-1).min(1))
+
+    for j in range(2):
+        for half in (pts[j], pts[j + 2]):
+            own = median_distance(half, shapes[idx[j]])
+            assert own < 0.03
+            assert all(own < median_distance(half, s) for i, s in enumerate(shapes) if i != idx[j])
+    same = {"z_so3": torch.ones(4, 2, 3), "z_inv": torch.ones(4, 2), "scale": torch.ones(4), "center": torch.zeros(4, 3)}
+    assert float(_extra_losses(same, torch.zeros(4, 1), cfg)["consistency"]) == 0.0
+    other = dict(same, scale=torch.tensor([1.0, 1.0, 1.5, 1.0]))
+    assert float(_extra_losses(other, torch.zeros(4, 1), cfg)["consistency"]) == pytest.approx(0.25 / 2)
+    with pytest.raises(ValueError, match="w_consistency"):
+        tiny_cfg(batch_size=1, w_consistency=1.0)
+
+
+def test_clean_iterations_turn_augmentation_off_then_on(caches):
+    train_cache, _ = caches
+    shapes = train_cache.items
+    surfaces = [s["surface"] for s in shapes]
+    aug = tiny_cfg().augment.replace(object_prob=1.0, aug_ratio=0.5)
+    cfg = tiny_cfg(augment=aug, clean_iterations=2)
+    stream = _ShapeStream(len(shapes), cfg.batch_size, cfg.seed)
+    for it, clean in ((0, True), (1, True), (2, False)):
+        got = _batch(shapes, surfaces, stream, cfg, it)[0]
+        off = _batch(shapes, surfaces, stream, cfg.replace(augment=aug.replace(augment=False)), it)[0]
+        assert torch.equal(got, off) == clean, it
+    with pytest.raises(ValueError, match="clean_iterations"):
+        tiny_cfg(clean_iterations=-1)
+
+
+def test_levers_train_log_their_terms_and_resume_old_checkpoints(caches, tmp_path):
+    train_cache, val_cache = caches
+    cfg = tiny_cfg(iterations=4, codebook=False, w_sign=0.5, w_consistency=0.1, batch_size=4)
+    res = train(train_cache, val_cache, tmp_path / "levers", cfg, progress=False, threads=1, export=False)
+    lines = [json.loads(x) for x in res.log_path.read_text().splitlines()]
+    trained = [l for l in lines if l["event"] == "train"]
+    assert trained and all(np.isfinite(l["loss_sign"]) and np.isfinite(l["loss_consistency"]) for l in trained)
+    # a checkpoint written before these fields existed resumes under the default recipe
+    plain = tiny_cfg(iterations=2, codebook=False)
+    train(train_cache, val_cache, tmp_path / "old", plain, progress=False, threads=1, export=False)
+    path = tmp_path / "old" / "checkpoint.pt"
+    ckpt = torch.load(path, weights_only=True)
+    for key in ("w_sign", "sign_margin", "w_consistency", "clean_iterations"):
+        del ckpt["train_config"][key]
+    torch.save(ckpt, path)
+    more = train(train_cache, val_cache, tmp_path / "old", plain.replace(iterations=4), progress=False, threads=1,
+                 export=False)
+    assert more.iterations == 4
+
+
+def test_near_band_draws_near_queries_from_the_band_only(caches):
+    train_cache, _ = caches
+    shape = train_cache.items[0]
+    band = tiny_cfg().augment.replace(near_band=0.01)
+    s = make_sample(shape, rng(0), band, augment=False)
+    near = s["sdf"][band.n_uniform:]
+    assert np.all(np.abs(near) < 0.01)
+    plain = make_sample(shape, rng(0), band.replace(near_band=0.0), augment=False)
+    assert np.abs(plain["sdf"][band.n_uniform:]).max() > 0.01
+    assert np.array_equal(s["sdf"][:band.n_uniform], plain["sdf"][:band.n_uniform])  # uniform rows unchanged
+    with pytest.raises(ValueError, match="near_band"):
+        band.replace(near_band=-1.0)

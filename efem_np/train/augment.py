@@ -59,6 +59,10 @@ class AugmentConfig:
     ----------
     n_uniform, n_near : int
         Query points per example from the uniform and near-surface samples (with replacement).
+    near_band : float
+        When > 0, the near-surface queries are drawn only from the cached near samples with
+        ``|sdf| < near_band`` (not the authors'): a band about one wall thick puts the queries
+        where the sign of a thin wall is decided. 0 draws from all of them, as the authors.
     n_points : int
         N_O, input points per example (must equal the network's ``n_points``).
     view_range : (int, int)
@@ -102,6 +106,7 @@ class AugmentConfig:
 
     n_uniform: int = 1024
     n_near: int = 1024
+    near_band: float = 0.0
     n_points: int = 512
     view_range: tuple = (4, 12)
     n_total_views: int = 12
@@ -149,7 +154,7 @@ class AugmentConfig:
         for name in ("aug_ratio", "object_prob", "plane_prob", "ball_removal_prob", "plane_vertical_prob"):
             if not 0.0 <= float(getattr(self, name)) <= 1.0:
                 bad(f"`{name}` must lie in [0, 1], got {getattr(self, name)}")
-        for name in ("noise_std", "ball_noise_std", "object_radius_std", "object_offset_std", "ground_center_range"):
+        for name in ("near_band", "noise_std", "ball_noise_std", "object_radius_std", "object_offset_std", "ground_center_range"):
             if float(getattr(self, name)) < 0:
                 bad(f"`{name}` must be >= 0, got {getattr(self, name)}")
         for name in _PAIRS:
@@ -209,9 +214,17 @@ def split_views(shape: Mapping[str, np.ndarray]) -> list:
     return [views[off[v]:off[v + 1]] for v in range(len(off) - 1)]
 
 
-def sample_queries(shape: Mapping[str, np.ndarray], rng: np.random.Generator, n_uniform: int, n_near: int):
-    """``(xyz (n_uniform + n_near, 3), sdf (n_uniform + n_near,))``: uniform rows first, with replacement."""
+def sample_queries(shape: Mapping[str, np.ndarray], rng: np.random.Generator, n_uniform: int, n_near: int,
+                   near_band: float = 0.0):
+    """``(xyz (n_uniform + n_near, 3), sdf (n_uniform + n_near,))``: uniform rows first, with replacement.
+
+    With ``near_band > 0`` the near rows come from those with ``|sdf| < near_band`` (all of them if
+    none is that close).
+    """
     uni, near = np.asarray(shape["uniform"]), np.asarray(shape["near"])
+    if near_band > 0:
+        close = near[np.abs(near[:, 3]) < near_band]
+        near = close if len(close) else near
     a = uni[rng.integers(0, len(uni), n_uniform)]
     b = near[rng.integers(0, len(near), n_near)]
     rows = np.concatenate([a, b])
@@ -399,7 +412,7 @@ def make_sample(shape: Mapping[str, np.ndarray], rng: np.random.Generator, cfg: 
     """
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"The parameter `rng` must be a numpy.random.Generator; got {type(rng).__name__}")
-    q_xyz, q_sdf = sample_queries(shape, rng, cfg.n_uniform, cfg.n_near)
+    q_xyz, q_sdf = sample_queries(shape, rng, cfg.n_uniform, cfg.n_near, cfg.near_band)
     pts = sample_input(shape, rng, cfg)
     n_aug = 0
     if cfg.augment if augment is None else augment:

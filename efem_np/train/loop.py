@@ -33,7 +33,10 @@ Choices beyond the authors' code (see the docstrings for the details):
 - `TrainConfig.for_category(..., iterations=N)` scales the authors' lr milestones with N (they
   are 5/8, 6/8, 7/8 of 80k for mugs): a short CPU run keeps the shape of the schedule;
 - the shuffled stream has no ``drop_last``: every shape appears once per epoch, a batch may
-  straddle two epochs (batches are also formed when there are fewer shapes than the batch size).
+  straddle two epochs (batches are also formed when there are fewer shapes than the batch size);
+- optional levers, all off by default and measured by ``tools/bench_convergence.py``: a sign
+  term, a view-consistency term over pairs of samplings, clean views first, near-surface queries
+  from a thin band (`AugmentConfig.near_band`); and training on a CUDA device.
 """
 
 from __future__ import annotations
@@ -124,6 +127,23 @@ class TrainConfig:
         N(0, σ²) added to each input's centroid before it is subtracted.
     w_uniform, w_near, w_scale, w_center : float
         Loss weights of the uniform / near-surface SDF terms, ``mean|s − 1|`` and ``mean‖t‖₁``.
+    w_sign : float
+        Weight of a sign term (not the authors'): ``mean relu(min(|d|, sign_margin) − d̂·sign(d))``
+        over all queries, zero once a prediction has the right sign and at least `sign_margin`
+        (or |d|) of size. Why: the L1 terms cost a wrong sign as much as a right one of the same
+        error, yet occupancy IoU, marching cubes and the E-step see only the sign, and the walls
+        are only 3–5 % of the object thick.
+    sign_margin : float
+        The margin of the sign term, in canonical units.
+    w_consistency : float
+        Weight of a view-consistency term (not the authors'). When > 0, each batch holds
+        ``batch_size // 2`` shapes drawn twice with independent views, noise and augmentation,
+        and the term is the mean over pairs of ``‖Δz_so3‖² + ‖Δz_inv‖² + Δs² + ‖Δt‖²``. Why:
+        the encoder must give one code and one frame for every sampling of a shape, and the SDF
+        loss teaches that only indirectly.
+    clean_iterations : int
+        The first this many iterations draw examples without augmentation v1 (a curriculum from
+        clean views to the authors' augmentation; 0 = the authors' recipe).
     loss_threshold, near_weight, far_weight : float
         Error-weighted L1: weight `near_weight` where ``|err| < loss_threshold``, else `far_weight`.
     loss_clip, grad_clip : float
@@ -185,6 +205,10 @@ class TrainConfig:
     w_near: float = 0.5
     w_scale: float = 0.001
     w_center: float = 0.2
+    w_sign: float = 0.0
+    sign_margin: float = 0.01
+    w_consistency: float = 0.0
+    clean_iterations: int = 0
     loss_threshold: float = 0.1
     near_weight: float = 1.0
     far_weight: float = 0.5
@@ -236,7 +260,12 @@ class TrainConfig:
             bad(f"`lr` must be > 0, got {self.lr}")
         if not 0 < self.lr_gamma <= 1:
             bad(f"`lr_gamma` must lie in (0, 1], got {self.lr_gamma}")
-        for name in ("loss_clip", "grad_clip", "loss_threshold"):
+        for name in ("w_sign", "w_consistency", "clean_iterations"):
+            if not float(getattr(self, name)) >= 0:
+                bad(f"`{name}` must be >= 0, got {getattr(self, name)}")
+        if self.w_consistency > 0 and self.batch_size < 2:
+            bad(f"`w_consistency` > 0 needs `batch_size` >= 2 (pairs of samplings), got {self.batch_size}")
+        for name in ("loss_clip", "grad_clip", "loss_threshold", "sign_margin"):
             if not float(getattr(self, name)) > 0:
                 bad(f"`{name}` must be > 0, got {getattr(self, name)}")
         if self.init_scale is not None and not self.init_scale > 0:
@@ -387,16 +416,42 @@ class _ShapeStream:
 
 def _batch(shapes, surfaces, stream, cfg: TrainConfig, it: int):
     aug = cfg.augment
+    indices = stream.indices(it)
+    if cfg.w_consistency > 0:
+        # pairs: slot j and slot j + B//2 hold the same shape (an odd last slot repeats shape 0)
+        half = cfg.batch_size // 2
+        indices = (indices[:half] * 3)[:cfg.batch_size]
+    augment = False if it < cfg.clean_iterations else None
     samples = []
-    for slot, idx in enumerate(stream.indices(it)):
+    for slot, idx in enumerate(indices):
         rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1, it, slot]))
-        samples.append(make_sample(shapes[idx], rng, aug, others=surfaces))
+        samples.append(make_sample(shapes[idx], rng, aug, others=surfaces, augment=augment))
     noise = np.random.default_rng(np.random.SeedSequence([cfg.seed, 2, it])).normal(
         0.0, cfg.centroid_noise_std, size=(cfg.batch_size, 3))
     points = torch.from_numpy(np.stack([s["points"] for s in samples]))
     queries = torch.from_numpy(np.stack([s["queries"] for s in samples]))
     sdf = torch.from_numpy(np.stack([s["sdf"] for s in samples]))
     return points, queries, sdf, torch.from_numpy(noise.astype(np.float32))
+
+
+_EXTRA_TERMS = ("sign", "consistency")
+
+
+def _extra_losses(out: dict, sdf_gt: torch.Tensor, cfg: TrainConfig) -> dict:
+    """The terms beyond the authors' loss whose weight is > 0 (see `TrainConfig`)."""
+    terms = {}
+    if cfg.w_sign > 0:
+        margin = sdf_gt.abs().clamp(max=cfg.sign_margin)
+        terms["sign"] = torch.relu(margin - out["sdf"] * torch.sign(sdf_gt)).mean()
+    if cfg.w_consistency > 0:
+        half = cfg.batch_size // 2
+        a, b = slice(0, half), slice(half, 2 * half)
+        diff = ((out["z_so3"][a] - out["z_so3"][b]).square().sum(dim=(1, 2))
+                + (out["z_inv"][a] - out["z_inv"][b]).square().sum(dim=1)
+                + (out["scale"][a] - out["scale"][b]).square()
+                + (out["center"][a] - out["center"][b]).square().sum(dim=1))
+        terms["consistency"] = diff.mean()
+    return terms
 
 
 def _val_inputs(shapes, cfg: TrainConfig):
@@ -417,12 +472,13 @@ def _validate(model: ShapePriorNet, val, batch: int = 8) -> float:
     model.eval()
     ious = []
     try:
+        device = model.decoder.fc_in.weight.device
         for start in range(0, len(val), batch):
             chunk = val[start:start + batch]
-            pts = torch.from_numpy(np.stack([c[0] for c in chunk]))
+            pts = torch.from_numpy(np.stack([c[0] for c in chunk])).to(device)
             lat = model.encode(pts)
             for j, (_, q, gt) in enumerate(chunk):
-                pred = model.decode(*(t[j:j + 1] for t in lat), torch.from_numpy(q)[None])[0].numpy() <= 0
+                pred = model.decode(*(t[j:j + 1] for t in lat), torch.from_numpy(q)[None].to(device))[0].cpu().numpy() <= 0
                 inside = gt <= 0
                 union = np.count_nonzero(pred | inside)
                 ious.append(1.0 if union == 0 else np.count_nonzero(pred & inside) / union)
@@ -456,7 +512,9 @@ def load_checkpoint(path) -> dict:
 
 def _incompatible(saved: dict, cfg: TrainConfig) -> list:
     now = cfg.to_dict()
-    return sorted(k for k in now if k not in _RESUMABLE and saved.get(k) != now[k])
+    # a field newer than the checkpoint counts as its default there
+    defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig) if f.default is not dataclasses.MISSING}
+    return sorted(k for k in now if k not in _RESUMABLE and saved.get(k, defaults.get(k)) != now[k])
 
 
 def _loss_curve(history: list, points: int = 12) -> list:
@@ -477,7 +535,7 @@ def _machine() -> dict:
 # -- the loop -----------------------------------------------------------------------------------------
 def train(cache_dir, val_cache_dir, out_dir, cfg: TrainConfig, *, resume: bool = True, progress: bool = True,
           time_limit_s: float | None = None, weights_path=None, export: bool = True,
-          threads: int | None = None, init_from=None) -> TrainResult:
+          threads: int | None = None, init_from=None, device="cpu") -> TrainResult:
     """Train a prior; checkpoint, resume, validate, and export it with its codebook.
 
     Parameters
@@ -515,6 +573,12 @@ def train(cache_dir, val_cache_dir, out_dir, cfg: TrainConfig, *, resume: bool =
         used instead of a new calibration. The optimiser starts afresh. A CPU budget goes much
         further this way, because the encoder's equivariant frame, the slowest thing to learn,
         carries over between categories. Recorded in the checkpoint and the training card.
+    device : str or torch.device
+        Where the network trains: ``'cpu'`` (default), ``'cuda'`` or ``'cuda:N'``. Examples are
+        drawn on the CPU either way; checkpoints and the exported file are device-free, so a run
+        may move between a CPU and a GPU machine at any checkpoint. On a GPU the encoder takes its
+        literal edge-convolution path (the fused kernels are CPU code), so results agree with a
+        CPU run to rounding, not bitwise.
 
     Returns
     -------
@@ -526,18 +590,46 @@ def train(cache_dir, val_cache_dir, out_dir, cfg: TrainConfig, *, resume: bool =
     n_threads = int(threads) if threads is not None else (os.cpu_count() or 1)
     if n_threads < 1:
         raise ValueError(f"The parameter `threads` must be >= 1; got {threads}")
+    device = _training_device(device)
     torch.set_num_threads(n_threads)
     try:
         with _kernels.using_threads(n_threads):
             return _train(cache_dir, val_cache_dir, out_dir, cfg, resume=resume, progress=progress,
                           time_limit_s=time_limit_s, weights_path=weights_path, export=export,
-                          init_from=init_from)
+                          init_from=init_from, device=device)
     finally:
         torch.set_num_threads(before)
 
 
+def _training_device(device) -> torch.device:
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as e:
+        raise ValueError(f"The parameter `device` must name a torch device such as 'cpu' or 'cuda'; got {device!r} "
+                         f"({e})") from None
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"The parameter `device` is {str(device)!r}, but this torch ({torch.__version__}) sees no "
+                             f"CUDA GPU; train with device 'cpu', or install a CUDA build of torch on a GPU machine")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(f"The parameter `device` is {str(device)!r}, but only {torch.cuda.device_count()} CUDA "
+                             f"device(s) are visible")
+    elif dev.type != "cpu":
+        raise ValueError(f"The parameter `device` must be 'cpu' or 'cuda[:N]'; got {str(device)!r}")
+    return dev
+
+
+def _to_device(model: ShapePriorNet, optimizer, device: torch.device) -> None:
+    """Move the parameters in place (the optimiser keeps the same Parameter objects) and its state."""
+    model.to(device)
+    for st in optimizer.state.values():
+        for k, v in st.items():
+            if isinstance(v, torch.Tensor) and k != "step":
+                st[k] = v.to(device)
+
+
 def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_limit_s, weights_path, export,
-           init_from=None):
+           init_from=None, device=torch.device("cpu")):
     from tqdm import tqdm
 
     t_call = time.monotonic()
@@ -609,6 +701,7 @@ def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_lim
             rms = _normalize_decoder_inputs(model, _batch(shapes, surfaces, stream, cfg, 0))
             optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
             _log(log_path, {"event": "decoder_input_rms", **rms})
+    _to_device(model, optimizer, device)
     model.train()
     enc_params, dec_params = list(model.encoder.parameters()), list(model.decoder.parameters())
 
@@ -626,7 +719,7 @@ def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_lim
         state["val_history"].append([state["iteration"], iou])
         if state["best_iou"] is None or iou > state["best_iou"]:
             state["best_iou"], state["best_iteration"] = iou, state["iteration"]
-            state["best_model"] = copy.deepcopy(model.state_dict())
+            state["best_model"] = {k: v.detach().to("cpu", copy=True) for k, v in model.state_dict().items()}
         _log(log_path, {"event": "val", "iteration": state["iteration"], "iou": iou,
                         "time_s": state["elapsed_s"] + (time.monotonic() - t_session)})
         state["val_s"] = time.monotonic() - t
@@ -653,13 +746,16 @@ def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_lim
             it = state["iteration"]
             for group in optimizer.param_groups:
                 group["lr"] = cfg.lr_at(it)
-            points, queries, sdf_gt, noise = _batch(shapes, surfaces, stream, cfg, it)
+            points, queries, sdf_gt, noise = (t.to(device) for t in _batch(shapes, surfaces, stream, cfg, it))
             out = model(points, queries, centroid_noise=noise)
             uni, nss = sdf_loss_terms(out["sdf"], sdf_gt, cfg.augment.n_uniform, loss_th=cfg.loss_threshold,
                                       near_weight=cfg.near_weight, far_weight=cfg.far_weight)
             loss_s = (out["scale"] - 1.0).abs().mean()
             loss_t = out["center"].abs().sum(dim=-1).mean()
             total = cfg.w_uniform * uni + cfg.w_near * nss + cfg.w_scale * loss_s + cfg.w_center * loss_t
+            extra = _extra_losses(out, sdf_gt, cfg)
+            for name, value in extra.items():
+                total = total + getattr(cfg, f"w_{name}") * value
             optimizer.zero_grad(set_to_none=True)
             if torch.isfinite(total):
                 total.clamp(-cfg.loss_clip, cfg.loss_clip).backward()
@@ -671,17 +767,20 @@ def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_lim
             state["iteration"] = it + 1
             dt = time.monotonic() - t0
             t_iter_avg = dt if t_iter_avg is None else 0.9 * t_iter_avg + 0.1 * dt
-            window.append([float(v) for v in (total.detach(), uni.detach(), nss.detach(), loss_s.detach(), loss_t.detach())])
+            window.append([float(v) for v in (total.detach(), uni.detach(), nss.detach(), loss_s.detach(), loss_t.detach(),
+                                              *(extra[k].detach() if k in extra else float("nan") for k in _EXTRA_TERMS))])
             bar.update(1)
             done = state["iteration"]
             if done % cfg.log_every == 0 or done == cfg.iterations:
                 # a window cut short by the end of this call is logged as partial and carried on in
                 # the checkpoint, so the history of a resumed run equals an uninterrupted one
                 partial = done % cfg.log_every != 0
-                w = np.array(window)
+                width = 5 + len(_EXTRA_TERMS)  # rows of a checkpoint older than the extra terms are shorter
+                w = np.array([list(r) + [float("nan")] * (width - len(r)) for r in window])
                 line = {"event": "train", "iteration": done, "loss": float(w[:, 0].mean()),
                         "loss_uniform": float(w[:, 1].mean()), "loss_near": float(w[:, 2].mean()),
                         "loss_scale": float(w[:, 3].mean()), "loss_center": float(w[:, 4].mean()),
+                        **{f"loss_{k}": float(w[:, 5 + i].mean()) for i, k in enumerate(_EXTRA_TERMS) if k in extra},
                         "lr": cfg.lr_at(it), "skipped": state["skipped"],
                         "time_s": state["elapsed_s"] + (time.monotonic() - t_session),
                         "s_per_iter": t_iter_avg, **({"partial": True} if partial else {})}
@@ -703,6 +802,7 @@ def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_lim
         bar.close()
         state["elapsed_s"] += time.monotonic() - t_session
         t_session = time.monotonic()
+        _to_device(model, optimizer, torch.device("cpu"))  # validation, checkpoint and export below are CPU work
     if val and (not state["val_history"] or state["val_history"][-1][0] != state["iteration"]):
         validate()
         state["elapsed_s"] += time.monotonic() - t_session
