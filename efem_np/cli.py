@@ -196,9 +196,39 @@ def _add_train(subparsers) -> None:
                    help="start from the matching parameters of another run's checkpoint (e.g. the mug "
                         "prior's, to train kitchen or chair faster); ignored when resuming")
     p.add_argument("--threads", type=int, metavar="T", help="CPU threads (default: all cores)")
+    p.add_argument("--device", default="cpu", metavar="DEV",
+                   help="where the network trains: 'cpu' (default) or 'cuda[:N]' (a CUDA build of torch); "
+                        "checkpoints resume on either")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="set a number field of the training recipe (efem_np.train.loop.TrainConfig), e.g. "
+                        "w_sign=1 or clean_iterations=2000; may be repeated")
     p.add_argument("--no-codebook", action="store_true", help="do not build the codebook into the weight file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_train)
+
+
+#: TrainConfig fields that --set may change; the rest have their own flags or are not numbers.
+_TRAIN_SET_FIELDS = ("w_uniform", "w_near", "w_scale", "w_center", "w_sign", "sign_margin", "w_consistency",
+                     "clean_iterations", "centroid_noise_std", "loss_threshold", "near_weight", "far_weight",
+                     "loss_clip", "grad_clip", "lr_gamma", "val_every", "checkpoint_every", "val_max_shapes")
+
+
+def _train_overrides(items, config_class) -> dict:
+    import dataclasses
+
+    types = {f.name: f.type for f in dataclasses.fields(config_class)}
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or key not in _TRAIN_SET_FIELDS:
+            raise ValueError(f"--set takes FIELD=VALUE with FIELD one of {', '.join(_TRAIN_SET_FIELDS)}; got {item!r}")
+        kind = int if "int" in str(types[key]) else float
+        try:
+            out[key] = kind(value)
+        except ValueError:
+            raise ValueError(f"--set {key} must be {'an integer' if kind is int else 'a number'}; got {value!r}") from None
+    return out
 
 
 def _cmd_train(args) -> int:
@@ -235,12 +265,13 @@ def _cmd_train(args) -> int:
     extra = {}
     if args.architecture is not None:
         extra["network"] = network_for(args.architecture, args.width_scale)
+    extra.update(_train_overrides(args.set, TrainConfig))
     cfg = TrainConfig.for_category(args.category, iterations=args.iterations, width_scale=args.width_scale,
                                    recipe=args.recipe, **extra, batch_size=args.batch, lr=args.lr, seed=args.seed,
                                    codebook=not args.no_codebook)
     result = train(args.cache, args.val_cache, work, cfg, resume=args.resume, progress=not args.quiet,
                    time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit,
-                   weights_path=out, threads=args.threads, init_from=args.init_from)
+                   weights_path=out, threads=args.threads, init_from=args.init_from, device=args.device)
     iou = "n/a" if result.best_iou is None else f"{result.best_iou:.4f} (iteration {result.best_iteration})"
     print(f"wrote {result.weights_path}: {result.iterations}/{cfg.iterations} iterations, best IoU {iou}, "
           f"{result.wall_time_s / 60:.1f} min; log {result.log_path}")
