@@ -211,8 +211,12 @@ def read_points(path):
 
     Parameters
     ----------
-    path : str or path-like
-        A .npy holds an (N, 3) array of points or (N, 6) of points and normals.
+    path : str, path-like, or a geometry object
+        A .npy holds an (N, 3) array of points or (N, 6) of points and normals. Objects of the
+        libraries a pipeline already holds are taken as they are: an `open3d.geometry.PointCloud`
+        (its points, and its normals if it has them), an `open3d.geometry.TriangleMesh` (its
+        vertices and vertex normals), a `trimesh.PointCloud` (its vertices) or a `trimesh.Trimesh`
+        (its vertices and vertex normals). The object is not changed.
 
     Returns
     -------
@@ -221,6 +225,8 @@ def read_points(path):
     """
     import numpy as np
 
+    if not isinstance(path, (str, bytes, os.PathLike)):
+        return _points_of_geometry(path)
     p = pathlib.Path(os.fspath(path))
     if p.is_dir():
         raise ValueError(f"point cloud file {str(p)!r} is a folder; expected one file ({', '.join(POINT_CLOUD_SUFFIXES)})")
@@ -275,6 +281,30 @@ def read_points(path):
                          f"without vertices)" + (f": {reader}" if reader else ""))
     normals = np.asarray(pcd.normals, dtype=np.float32) if pcd.has_normals() else None
     return pts, normals
+
+
+def _points_of_geometry(obj):
+    """(points, normals) of an Open3D or trimesh geometry object, as float32 copies."""
+    import numpy as np
+
+    kind = f"{type(obj).__module__}.{type(obj).__name__}"
+    if kind.startswith("open3d") and type(obj).__name__ == "PointCloud":
+        pts, normals = np.asarray(obj.points), (np.asarray(obj.normals) if obj.has_normals() else None)
+    elif kind.startswith("open3d") and type(obj).__name__ == "TriangleMesh":
+        pts = np.asarray(obj.vertices)
+        normals = np.asarray(obj.vertex_normals) if obj.has_vertex_normals() else None
+    elif kind.startswith("trimesh") and type(obj).__name__ == "PointCloud":
+        pts, normals = np.asarray(obj.vertices), None
+    elif kind.startswith("trimesh") and type(obj).__name__ == "Trimesh":
+        pts = np.asarray(obj.vertices)
+        normals = np.asarray(obj.vertex_normals) if len(obj.faces) else None
+    else:
+        raise TypeError(f"The parameter `path` must be a file path, an open3d.geometry.PointCloud or TriangleMesh, "
+                        f"or a trimesh.PointCloud or Trimesh; got {kind}")
+    if len(pts) == 0:
+        raise ValueError(f"The parameter `path` is a {kind} without points")
+    pts = np.array(pts, dtype=np.float32)
+    return pts, (None if normals is None or len(normals) != len(pts) else np.array(normals, dtype=np.float32))
 
 
 class _Said:

@@ -145,6 +145,34 @@ class Segmentation:
         pcd.colors = o3d.utility.Vector3dVector(colours[finite])
         return pcd
 
+    def to_trimesh(self):
+        """A `trimesh.Scene` of the reconstructed instances, each placed by its pose.
+
+        Node ``instance_<k:03d>_<category>`` holds instance k's surface in its canonical frame and
+        the canonical → world similarity (``scale · R`` and ``t``) as its transform, so
+        ``scene.dump()`` gives the world-frame surfaces and ``scene.graph[node][0]`` the pose. Each geometry's ``metadata`` holds its ``score``,
+        ``category`` and ``instance`` index.
+        """
+        import trimesh
+
+        meshes = self.meshes
+        if len(self) and not meshes:
+            raise ValueError("this Segmentation holds no meshes (a result file stores none); segment the scene "
+                             "again, or read the meshes written with --mesh-dir")
+        scene = trimesh.Scene()
+        for k, mesh in enumerate(meshes):
+            if not self.scales[k] > 0:
+                raise ValueError(f"instance {k} has scale {self.scales[k]}; its pose cannot place a mesh")
+            transform = np.eye(4)
+            transform[:3, :3] = self.scales[k] * self.rotations[k]
+            transform[:3, 3] = self.translations[k]
+            canonical = mesh.copy()
+            canonical.apply_transform(np.linalg.inv(transform))
+            canonical.metadata.update(score=float(self.scores[k]), category=str(self.categories[k]), instance=k)
+            name = f"instance_{k:03d}_{self.categories[k]}"
+            scene.add_geometry(canonical, node_name=name, geom_name=name, transform=transform)
+        return scene
+
     def save(self, path, *, mesh_dir=None) -> None:
         """Write the result file (``efem_np.io.write_result``); with `mesh_dir`, also one PLY per instance."""
         from .io import write_result

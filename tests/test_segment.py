@@ -103,6 +103,36 @@ def test_to_open3d_and_save_roundtrip(seg, tmp_path):
     assert len(list((tmp_path / "meshes").glob("r_*_sphere.ply"))) == 3
 
 
+def test_to_trimesh_places_canonical_surfaces_by_their_poses(seg):
+    scene = seg.to_trimesh()
+    names = sorted(scene.graph.nodes_geometry)
+    assert names == [f"instance_{k:03d}_sphere" for k in range(len(seg))]
+    for k, name in enumerate(names):
+        transform, geom = scene.graph[name]
+        canonical = scene.geometry[geom]
+        # canonical frame: the sphere prior's unit-diameter sphere at the origin
+        r = np.linalg.norm(canonical.vertices, axis=1)
+        assert abs(r.mean() - 0.5) < 0.05
+        np.testing.assert_allclose(transform[:3, :3], seg.scales[k] * seg.rotations[k])
+        np.testing.assert_allclose(transform[:3, 3], seg.translations[k])
+        placed = canonical.vertices @ transform[:3, :3].T + transform[:3, 3]
+        np.testing.assert_allclose(placed, seg.meshes[k].vertices, atol=1e-9)
+        assert canonical.metadata["score"] == pytest.approx(float(seg.scores[k]))
+        assert canonical.metadata["category"] == "sphere" and canonical.metadata["instance"] == k
+    world = scene.dump()  # the geometries with their transforms applied
+    assert sorted(len(m.vertices) for m in world) == sorted(len(m.vertices) for m in seg.meshes)
+    # the Segmentation's own meshes are untouched
+    assert abs(np.linalg.norm(seg.meshes[0].vertices - seg.translations[0], axis=1).mean() - 0.05) < 0.004
+
+
+def test_to_trimesh_without_meshes_says_why(seg):
+    bare = efem_np.Segmentation(labels=seg.labels, masks=seg.masks, scores=seg.scores, categories=seg.categories,
+                                rotations=seg.rotations, translations=seg.translations, scales=seg.scales,
+                                bbox_extents=seg.bbox_extents)
+    with pytest.raises(ValueError, match="holds no meshes"):
+        bare.to_trimesh()
+
+
 def test_permuting_the_points_permutes_the_labels(prior, scene, seg):
     pts, nrm, _ = scene
     perm = np.random.default_rng(5).permutation(len(pts))

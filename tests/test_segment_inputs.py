@@ -292,3 +292,35 @@ def test_open3d_chatter_is_folded_into_our_error(tmp_path, capfd):
         efem_np.io.read_points(tmp_path / "bad.ply")
     out, err = capfd.readouterr()
     assert "RPly" not in err and "Open3D" not in out + err
+
+
+def test_read_points_takes_open3d_and_trimesh_geometry(scene):
+    import open3d as o3d
+    import trimesh
+
+    pts, nrm, _ = scene
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
+    got, normals = efem_np.io.read_points(pcd)
+    assert got.dtype == np.float32 and normals is None
+    np.testing.assert_allclose(got, pts, atol=1e-6)
+    pcd.normals = o3d.utility.Vector3dVector(nrm.astype(np.float64))
+    got, normals = efem_np.io.read_points(pcd)
+    np.testing.assert_allclose(normals, nrm, atol=1e-6)
+    got[0] = 99.0  # a copy: the caller's cloud is untouched
+    assert np.asarray(pcd.points)[0, 0] != 99.0
+
+    box = trimesh.creation.box(extents=(0.1, 0.2, 0.3))
+    got, normals = efem_np.io.read_points(box)
+    np.testing.assert_allclose(got, box.vertices, atol=1e-6)
+    np.testing.assert_allclose(normals, box.vertex_normals, atol=1e-6)
+    got, normals = efem_np.io.read_points(trimesh.PointCloud(box.vertices))
+    assert len(got) == 8 and normals is None
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(box.vertices), o3d.utility.Vector3iVector(box.faces))
+    got, normals = efem_np.io.read_points(mesh)
+    assert len(got) == 8 and normals is None
+    mesh.compute_vertex_normals()
+    assert efem_np.io.read_points(mesh)[1].shape == (8, 3)
+    with pytest.raises(TypeError, match="open3d.geometry.PointCloud or TriangleMesh"):
+        efem_np.io.read_points(pts)
+    with pytest.raises(ValueError, match="without points"):
+        efem_np.io.read_points(o3d.geometry.PointCloud())
