@@ -248,6 +248,15 @@ def test_pose_from_codebook_recovers_a_similarity(tmp_path):
     angle = np.degrees(Rotation.from_matrix(rot @ r.T).magnitude())
     assert angle < 3 and abs(scale - s) < 1e-3 * s and score > 0.9
     np.testing.assert_allclose(trans, t, atol=0.01 * s)
+    # the balanced score equals the pooled one for clouds of equal size, and differs only in its
+    # weighting when they are not
+    center = np.asarray(obs.center[0], np.float64)
+    args = (center, obs.z_so3[0], obs.z_inv[0], float(obs.scale[0]), cb, cfg)
+    assert pose_one(world, *args, balanced_score=True)[4] == pytest.approx(score, abs=1e-12)
+    fewer = world[:1000] + 0.4 * s * np.eye(3)[0] * (np.arange(1000)[:, None] % 2)  # half the samples moved off
+    pooled = pose_one(fewer, *args)[4]
+    balanced = pose_one(fewer, *args, balanced_score=True)[4]
+    assert balanced != pytest.approx(pooled) and 0 < pooled < 1 and 0 < balanced < 1
 
 
 # -- presets -------------------------------------------------------------------------------------------

@@ -119,10 +119,13 @@ def prepare_codebook(codebook: dict) -> dict:
 
 
 def pose_one(samples: np.ndarray, center: np.ndarray, z_so3, z_inv, s_obs: float, codebook: dict,
-             cfg: SolverConfig):
+             cfg: SolverConfig, *, balanced_score: bool = False):
     """Pose of one proposal from its mesh samples (world): (R, t, scale, s_db, db_score, j).
 
-    ``j`` is the codebook row that won, which also names the nearest training shape.
+    ``j`` is the codebook row that won, which also names the nearest training shape. The score is
+    the authors' pooled fraction of points within the inlier distance, both directions together;
+    `balanced_score` averages the two directions' fractions instead, which is the same when the
+    stored cloud and the samples have equal sizes and weighs them equally when they do not.
     """
     pred = samples - center
     pred_centroid = pred.mean(axis=0)
@@ -153,7 +156,10 @@ def pose_one(samples: np.ndarray, center: np.ndarray, z_so3, z_inv, s_obs: float
         _, d_src = nearest_pred(src)
         _, d_pred = _nearest(src, pred_c)
         th = cfg.retrieval_inlier_th * s_obs / s_db                     # canonical → world
-        score = (np.count_nonzero(d_src < th) + np.count_nonzero(d_pred < th)) / (len(src) + len(pred_c))
+        if balanced_score:
+            score = 0.5 * (np.count_nonzero(d_src < th) / len(src) + np.count_nonzero(d_pred < th) / len(pred_c))
+        else:
+            score = (np.count_nonzero(d_src < th) + np.count_nonzero(d_pred < th)) / (len(src) + len(pred_c))
         if best is None or score > best[4]:
             translation = center + pred_centroid - factor * rot @ db_centroid
             best = (rot, translation, factor, s_db, score, int(j))
