@@ -26,6 +26,8 @@ Differences from the authors, on purpose:
   ``proj`` of a rotated shape equals ``proj`` of the shape. The basis may be improper (det −1): it
   is a descriptor frame, not a pose. Use `pca_basis` on query latents too.
 - **Both centres.** The authors keep only the encoder offset as ``center``; both are stored.
+- **2000 stored points per shape**, not 5000 (chairs 30000): retrieval is as accurate (see
+  `DEFAULT_STORE`), and the clouds are most of a weight file.
 - ``pcl`` is float16 (a codebook of ~150 mugs × 5000 points is ~4.5 MB instead of 9). The weight
   format stores floating arrays as float32, so the file holds the float16 bit patterns as uint16
   (``meta["pcl_storage"]``); `load_codebook` turns them back into float16.
@@ -42,8 +44,10 @@ __all__ = ["CODEBOOK_PREFIX", "DEFAULT_STORE", "pca_basis", "build_codebook", "c
            "load_codebook"]
 
 CODEBOOK_PREFIX = "codebook."
-#: Points stored per shape (``database_n_pcl_store``): mugs/kitchen 5000, chairs 30000.
-DEFAULT_STORE = {"mug": 5000, "kitchen": 5000, "chair": 30000}
+#: Points stored per shape. The authors store 5000 (chairs 30000, ``database_n_pcl_store``); 2000
+#: retrieve poses as accurately on held-out shapes of every category (tools/codebook_size_study.py,
+#: weights/TRAINING.md) and keep a 500-shape weight file under 8 MB instead of 16.
+DEFAULT_STORE = {"mug": 2000, "kitchen": 2000, "chair": 2000}
 _SIGN_RULE = "third-moment: sum_c proj[c,k]^3 > 0; tie (<1e-9 of sum|proj|^3): largest |proj[c,k]| positive"
 
 
@@ -121,7 +125,7 @@ def build_codebook(model_or_weightfile, cache, *, n_store: int | None = None, no
     model_or_weightfile : ShapePriorNet, WeightFile, path, or (params, NetworkConfig)
     cache : shape cache or folder path (`efem_np.train.data.ShapeCache`); only ``surface`` is read
     n_store : int, optional
-        Points kept per shape (default `DEFAULT_STORE` of the category: 5000, chairs 30000).
+        Points kept per shape (default `DEFAULT_STORE`: 2000; the authors store 5000, chairs 30000).
     noise_std : float, optional
         Gaussian noise on the stored points, as in training (default: the category's
         `AugmentConfig.noise_std`, 0.01 for mugs/kitchen, 0.005 for chairs; the authors keep it on
@@ -146,7 +150,7 @@ def build_codebook(model_or_weightfile, cache, *, n_store: int | None = None, no
 
     params, config, categories = _params_and_config(model_or_weightfile)
     category = category or _guess_category(categories, config)
-    n_store = int(n_store if n_store is not None else DEFAULT_STORE.get(category, 5000))
+    n_store = int(n_store if n_store is not None else DEFAULT_STORE.get(category, 2000))
     if n_store < 1:
         raise ValueError(f"The parameter `n_store` must be >= 1; got {n_store}")
     if noise_std is None:

@@ -428,6 +428,10 @@ def test_codebook_round_trip_and_pca_signs(caches, tmp_path):
     np.testing.assert_allclose(var_r, var, rtol=1e-9, atol=1e-15)
     assert np.all(np.diff(var, axis=1) >= 0)
     assert ((proj ** 3).sum(axis=1) > 0).all()
+    # by default every category stores 2000 points per shape (weight files under 8 MB)
+    for category in ("mug", "kitchen", "chair"):
+        default = build_codebook((params, TINY), caches[0], category=category)
+        assert default["pcl"].shape == (n, 2000, 3) and default["meta"]["n_store"] == 2000
 
 
 # -- the fused edge convolutions ---------------------------------------------------------------------------

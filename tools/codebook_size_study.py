@@ -14,7 +14,8 @@ standing in for the reconstruction.
 
 Reported per k: how often the same codebook row wins as with the full codebook, the rotation
 between the two poses (median / 90th percentile, degrees), the pose error against the truth
-(degrees), the winning score, and the size the weight file would have. With fewer stored points
+(degrees; and of the up axis alone, which is all a shape symmetric about it determines), the
+winning score, and the size the weight file would have. With fewer stored points
 than mesh samples the score weighs the two directions unequally (it is a pooled fraction); the
 ``--balanced`` column scores each direction's fraction separately and averages them.
 """
@@ -44,6 +45,12 @@ def _angle(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.degrees(Rotation.from_matrix(a.T @ b).magnitude()))
 
 
+def _tilt(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle between the canonical up axes two rotations map to the world (what a shape that is
+    symmetric about its up axis, a bottle, bowl or can, determines)."""
+    return float(np.degrees(np.arccos(np.clip(a[:, 2] @ b[:, 2], -1.0, 1.0))))
+
+
 def _truncated(codebook: dict, k: int) -> dict:
     cb = dict(codebook)
     cb["pcl"] = np.asarray(codebook["pcl"])[:, :k]
@@ -69,7 +76,8 @@ def main(argv=None) -> None:
     books = {k: _truncated(full, k) for k in keeps}
     size_other = Path(args.weights).stat().st_size - np.asarray(full["pcl"]).nbytes
     cats = shapes.KITCHEN if args.category == "kitchen" else (args.category,)
-    rows = {k: {"same": [], "rot_vs_full": [], "err": [], "score": [], "err_bal": [], "same_bal": []} for k in keeps}
+    rows = {k: {"same": [], "rot_vs_full": [], "err": [], "tilt": [], "score": [], "err_bal": [], "same_bal": []}
+            for k in keeps}
     for i in range(args.n):
         seed = args.seed0 + i
         rng = np.random.default_rng(seed)
@@ -93,6 +101,7 @@ def main(argv=None) -> None:
             rows[k]["same"].append(out[False][1] == ref[False][1])
             rows[k]["rot_vs_full"].append(_angle(out[False][0], ref[False][0]))
             rows[k]["err"].append(_angle(out[False][0], rot))
+            rows[k]["tilt"].append(_tilt(out[False][0], rot))
             rows[k]["score"].append(out[False][2])
             rows[k]["same_bal"].append(out[True][1] == ref[False][1])
             rows[k]["err_bal"].append(_angle(out[True][0], rot))
@@ -100,15 +109,16 @@ def main(argv=None) -> None:
     print(f"{args.weights}: {args.n} held-out {args.category} shapes (seeds {args.seed0}…), mesh samples "
           f"{cfg.n_store}, stored points {stored}")
     print("| stored points | same row as full | rotation vs full, median / p90 (°) | pose error vs truth, median (°) "
-          "| score, median | balanced score: same row / error (°) | weight file (MB) |")
-    print("|---|---|---|---|---|---|---|")
+          "| up-axis error, median / p90 (°) | score, median | balanced score: same row / error (°) | weight file (MB) |")
+    print("|---|---|---|---|---|---|---|---|")
     summary = {}
     for k in keeps:
         r = rows[k]
         size = (size_other + np.asarray(full["pcl"])[:, :k].nbytes) / 1e6
         summary[k] = {key: [float(v) for v in vals] for key, vals in r.items()}
         print(f"| {k} | {np.mean(r['same']):.2f} | {np.median(r['rot_vs_full']):.1f} / "
-              f"{np.percentile(r['rot_vs_full'], 90):.1f} | {np.median(r['err']):.1f} | {np.median(r['score']):.3f} | "
+              f"{np.percentile(r['rot_vs_full'], 90):.1f} | {np.median(r['err']):.1f} | {np.median(r['tilt']):.1f} / "
+              f"{np.percentile(r['tilt'], 90):.1f} | {np.median(r['score']):.3f} | "
               f"{np.mean(r['same_bal']):.2f} / {np.median(r['err_bal']):.1f} | {size:.1f} |")
     if args.json:
         Path(args.json).write_text(json.dumps({"args": vars(args), "rows": summary}, indent=1))

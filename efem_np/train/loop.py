@@ -162,7 +162,7 @@ class TrainConfig:
         Build the pose-retrieval codebook (`efem_np.codebook`) from the training shapes into the
         exported weight file.
     codebook_points : int, optional
-        Points stored per codebook shape (default 5000; chairs 30000).
+        Points stored per codebook shape (default `efem_np.codebook.DEFAULT_STORE`).
     init_scale : float, optional
         At a fresh start, multiply ``network.scale_factor`` so that the median predicted scale of
         the first training batch equals this (the factor found is kept in the checkpoint and in
