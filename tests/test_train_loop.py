@@ -770,3 +770,47 @@ def test_near_band_draws_near_queries_from_the_band_only(caches):
     assert np.array_equal(s["sdf"][:band.n_uniform], plain["sdf"][:band.n_uniform])  # uniform rows unchanged
     with pytest.raises(ValueError, match="near_band"):
         band.replace(near_band=-1.0)
+
+
+# -- the convergence benchmark's own pieces (tools/bench_convergence.py) --------------------------------
+def _bench_convergence():
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "tools" / "bench_convergence.py"
+    spec = importlib.util.spec_from_file_location("bench_convergence", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_convergence_variants_are_valid_recipes_that_differ_only_in_their_lever():
+    bc = _bench_convergence()
+    base = bc.variant_config("base", 1500).to_dict()
+    for name in bc.VARIANTS:
+        cfg = bc.variant_config(name, 1500).to_dict()
+        changed = {k for k in cfg if cfg[k] != base[k]}
+        if name == "wall-band":
+            assert changed == {"augment"} and cfg["augment"]["near_band"] == 0.02
+        else:
+            assert changed == set(bc.VARIANTS[name]), (name, changed)
+    assert bc.variant_config("clean-first", 1500).clean_iterations == 750
+
+
+def test_latent_table_and_positional_encoding_keep_the_encoders_symmetries():
+    bc = _bench_convergence()
+    torch.manual_seed(0)
+    table = bc.LatentTable(5, 8)
+    z_so3, z_inv = table(torch.arange(5))
+    # the encoder's output space: unit Frobenius norm, and |z_inv| <= 1 (Cauchy-Schwarz)
+    np.testing.assert_allclose(z_so3.square().sum(dim=(1, 2)).detach().numpy(), 1.0, rtol=1e-6)
+    assert (z_inv.norm(dim=1) <= 1 + 1e-6).all()
+    cfg = TINY.replace(c_dim=8)
+    dec = bc.PEDecoder(cfg, n_freq=3)
+    torch.nn.init.normal_(dec.block0.fc_1.weight)  # non-zero residual branches, so all layers count
+    q = torch.rand(5, 30, 3) - 0.5
+    r = torch.from_numpy(random_rotation(rng(1))).float()
+    with torch.no_grad():
+        a = dec(z_so3, z_inv, q)
+        b = dec(z_so3 @ r.T, z_inv, q @ r.T)  # a rotation of both the codes and the queries
+    torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
