@@ -57,6 +57,7 @@ VARIANTS = {
     "clean-first": {"clean_iterations": "half"},
     "lr1e-3": {"lr": 1e-3},
     "no-augment": {"clean_iterations": "all"},
+    "pe": {"pe_freqs": 6},
 }
 
 
@@ -69,6 +70,7 @@ def variant_config(name: str, iterations: int, *, category: str = "mug", width_s
     elif fields.get("clean_iterations") == "all":
         fields["clean_iterations"] = iterations
     fields = {"lr": lr, **fields}
+    fields.pop("pe_freqs", None)  # a network change, made by `run_prior` (the NumPy network has no PE yet)
     if "near_band" in fields:
         network = network_for(category, width_scale)
         fields["augment"] = AugmentConfig.for_category(category, n_points=network.n_points,
@@ -91,8 +93,18 @@ def run_prior(args) -> None:
         out.mkdir(parents=True, exist_ok=True)
         (out / "variant.json").write_text(json.dumps({"variant": name, "extra": extra, "threads": args.threads,
                                                       "config": cfg.to_dict()}, indent=1, default=str))
-        result = train(args.cache, args.val_cache, out, cfg, threads=args.threads, export=False,
-                       progress=not args.quiet)
+        import efem_np.train.loop as loop
+
+        n_freq = VARIANTS[name].get("pe_freqs", 0)
+        original = loop.ShapePriorNet
+        if n_freq:
+            # measured in torch only: the weight format and the NumPy decoder have no PE yet
+            loop.ShapePriorNet = _with_pe_decoder(original, n_freq)
+        try:
+            result = train(args.cache, args.val_cache, out, cfg, threads=args.threads, export=False,
+                           progress=not args.quiet)
+        finally:
+            loop.ShapePriorNet = original
         print(f"{tag}: {result.iterations} iterations, best IoU {result.best_iou:.3f} at {result.best_iteration}, "
               f"{result.wall_time_s / 60:.1f} min")
 
@@ -136,15 +148,19 @@ class PEDecoder(InnerDecoder):
     the input, r being the RMS of the inner products at initialisation. The products are
     invariant under a rotation of both z and q, so the encoding keeps the prior's equivariance."""
 
-    def __init__(self, cfg, n_freq: int):
+    def __init__(self, cfg, n_freq: int, calibrate: bool = False):
         super().__init__(cfg)
         c, h = cfg.c_dim, cfg.decoder_hidden
         self.n_freq = n_freq
         self.fc_in = torch.nn.Linear(2 * c + 1 + 2 * n_freq * c, h)
         self.register_buffer("inner_rms", torch.tensor(1.0))
+        self._calibrate = calibrate  # take r from the first call's inner products
 
     def forward(self, z_so3, z_inv, q):
         inner = torch.einsum("bcx,bmx->bmc", z_so3, q)
+        if self._calibrate:
+            self.inner_rms.fill_(float(inner.detach().square().mean().sqrt()))
+            self._calibrate = False
         length = torch.linalg.vector_norm(q, dim=-1, keepdim=True)
         feats = [inner, length, z_inv[:, None, :].expand(-1, q.shape[1], -1)]
         base = inner / self.inner_rms
@@ -154,6 +170,17 @@ class PEDecoder(InnerDecoder):
         for b in range(self.n_blocks):
             h = getattr(self, f"block{b}")(h)
         return self.fc_out(torch.relu(h)).squeeze(-1)
+
+
+def _with_pe_decoder(network_class, n_freq: int):
+    """`network_class` (ShapePriorNet) with a `PEDecoder`, calibrated on its first call."""
+
+    class PEPriorNet(network_class):
+        def __init__(self, net_cfg):
+            super().__init__(net_cfg)
+            self.decoder = PEDecoder(net_cfg, n_freq, calibrate=True)
+
+    return PEPriorNet
 
 
 class _Fit:
