@@ -792,6 +792,8 @@ def test_convergence_variants_are_valid_recipes_that_differ_only_in_their_lever(
         changed = {k for k in cfg if cfg[k] != base[k]}
         if name == "wall-band":
             assert changed == {"augment"} and cfg["augment"]["near_band"] == 0.02
+        elif name == "pe":
+            assert changed == set()  # a network change, which run_prior makes in torch
         else:
             assert changed == set(bc.VARIANTS[name]), (name, changed)
     assert bc.variant_config("clean-first", 1500).clean_iterations == 750
