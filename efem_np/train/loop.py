@@ -41,7 +41,6 @@ Choices beyond the authors' code (see the docstrings for the details):
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import json
 import math
