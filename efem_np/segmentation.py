@@ -150,8 +150,8 @@ class Segmentation:
 
         Node ``instance_<k:03d>_<category>`` holds instance k's surface in its canonical frame and
         the canonical → world similarity (``scale · R`` and ``t``) as its transform, so
-        ``scene.dump()`` gives the world-frame surfaces and ``scene.graph[node][0]`` the pose. Each geometry's ``metadata`` holds its ``score``,
-        ``category`` and ``instance`` index.
+        ``scene.dump()`` gives the world-frame surfaces and ``scene.graph[node][0]`` the pose.
+        Each geometry's ``metadata`` holds its ``score``, ``category`` and ``instance`` index.
         """
         import trimesh
 

@@ -43,7 +43,7 @@ import torch  # noqa: E402
 
 from efem_np.train._cache import load_shapes, open_cache  # noqa: E402
 from efem_np.train.augment import AugmentConfig  # noqa: E402
-from efem_np.train.loop import LOG_NAME, TrainConfig, network_for, train  # noqa: E402
+from efem_np.train.loop import LOG_NAME, TrainConfig, _scale_decoder_inputs, network_for, train  # noqa: E402
 from efem_np.train.model import InnerDecoder, channel_equi_vec_normalize, sdf_loss_terms  # noqa: E402
 
 #: Recipe variants of part (b): TrainConfig fields on top of the `cpu` recipe (quarter width,
@@ -132,16 +132,6 @@ class LatentTable(torch.nn.Module):
         return z_so3, z_inv
 
 
-@torch.no_grad()
-def _normalise_fc_in(dec: InnerDecoder, z_so3, z_inv, q) -> None:
-    """Divide fc_in's columns of each input group by its RMS (what the `cpu` recipe does at init)."""
-    c = z_so3.shape[1]
-    groups = ((slice(0, c), torch.einsum("bcx,bmx->bmc", z_so3, q)), (slice(c, c + 1), torch.linalg.vector_norm(q, dim=-1)),
-              (slice(c + 1, 2 * c + 1), z_inv))
-    for cols, v in groups:
-        dec.fc_in.weight[:, cols] /= float(v.square().mean().sqrt())
-
-
 class PEDecoder(InnerDecoder):
     """`InnerDecoder` with the authors' optional positional encoding (``use_pe``, off in their
     configs), here only to measure it: ``sin/cos(2^k π ⟨z_c, q⟩ / r)`` for k < K are appended to
@@ -207,7 +197,7 @@ class _Fit:
             if args.pe:
                 self.dec.inner_rms.fill_(float(torch.einsum("bcx,bmx->bmc", z_so3, q0).square().mean().sqrt()))
         if args.normalize_inputs:
-            _normalise_fc_in(self.dec, z_so3, z_inv, q0)
+            _scale_decoder_inputs(self.dec, z_so3, z_inv, q0)
 
     def _queries(self, ids):
         a, rng, n = self.args, self.rng, self.args.queries // 2

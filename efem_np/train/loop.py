@@ -931,12 +931,17 @@ def _normalize_decoder_inputs(model: ShapePriorNet, batch) -> dict:
         z_so3, z_inv, scale, center = model.encode(points)
     finally:
         model.train(was_training)
-    q = (queries - center[:, None, :]) / scale[:, None, None]
+    return _scale_decoder_inputs(model.decoder, z_so3, z_inv, (queries - center[:, None, :]) / scale[:, None, None])
+
+
+@torch.no_grad()
+def _scale_decoder_inputs(decoder, z_so3, z_inv, q) -> dict:
+    """Divide `decoder`'s ``fc_in`` columns of each input group by its RMS over these inputs; the RMS."""
     groups = {"inner": torch.einsum("bcx,bmx->bmc", z_so3, q), "length": torch.linalg.vector_norm(q, dim=-1),
               "z_inv": z_inv}
     rms = {k: float(v.square().mean().sqrt()) for k, v in groups.items()}
     c = z_so3.shape[1]
-    w = model.decoder.fc_in.weight
+    w = decoder.fc_in.weight
     for cols, key in ((slice(0, c), "inner"), (slice(c, c + 1), "length"), (slice(c + 1, 2 * c + 1), "z_inv")):
         if not (math.isfinite(rms[key]) and rms[key] > 0):
             raise ValueError(f"cannot normalise the decoder inputs: the RMS of `{key}` is {rms[key]}")
