@@ -114,7 +114,7 @@ def find_scenes(paths) -> list[tuple[Path, Path]]:
         p = Path(os.fspath(item))
         if p.is_dir():
             files = sorted(f for f in p.rglob("*") if f.is_file() and f.suffix.lower() in POINT_CLOUD_SUFFIXES
-                           and not f.name.startswith(".") and ".result" not in f.name)
+                           and not f.name.startswith(".") and ".result" not in f.name and not _scannet_side_file(f))
             if not files:
                 raise FileNotFoundError(f"scene folder {str(p)!r} holds no scene or point cloud files")
             pairs = [(f, f.relative_to(p)) for f in files]
@@ -132,7 +132,17 @@ def find_scenes(paths) -> list[tuple[Path, Path]]:
     return out
 
 
-def result_path(out_dir, rel) -> Path:
+def _scannet_side_file(path: Path) -> bool:
+    """A ScanNet scene folder's other meshes (``_vh_clean.ply``, ``_vh_clean_2.labels.ply``), which are
+    not scans to segment: its ``_vh_clean_2.ply`` is the scan the benchmark's labels refer to."""
+    from .scannet import SCAN_SUFFIX
+
+    if path.suffix.lower() != ".ply" or path.name.endswith(SCAN_SUFFIX):
+        return False
+    return any(path.parent.glob("*" + SCAN_SUFFIX))
+
+
+def result_path(out_dir, rel, format: str = "npz") -> Path:
     """Where `segment_many` writes the result of a scene.
 
     Parameters
@@ -141,12 +151,19 @@ def result_path(out_dir, rel) -> Path:
     rel : str or path-like
         The scene's path inside its folder (`find_scenes`).
 
+    format : {'npz', 'scannet'}
+
     Returns
     -------
     pathlib.Path
-        ``out_dir/<rel without its suffix>.result.npz``.
+        ``out_dir/<rel without its suffix>.result.npz``; for the ScanNet layout, the scene's
+        summary file ``out_dir/<scene id>.txt`` (its masks in ``out_dir/pred_mask/``).
     """
     rel = Path(rel)
+    if format == "scannet":
+        from .scannet import scene_id_of
+
+        return Path(out_dir) / f"{scene_id_of(rel)}.txt"
     return Path(out_dir) / rel.with_name(rel.stem + ".result.npz")
 
 
@@ -195,7 +212,8 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
-def _segment_task(scene: str, result: str, priors, preset, seed, up_axis, mesh_dir, png, threads) -> dict:
+def _segment_task(scene: str, result: str, priors, preset, seed, up_axis, mesh_dir, png, threads,
+                  format: str = "npz") -> dict:
     """Segment one scene on a worker; never raises (an error becomes the returned record)."""
     import warnings
 
@@ -209,7 +227,10 @@ def _segment_task(scene: str, result: str, priors, preset, seed, up_axis, mesh_d
             warnings.simplefilter("always")
             seg = segment(scene, priors=loaded, preset=preset, seed=seed, up_axis=up_axis)
         Path(result).parent.mkdir(parents=True, exist_ok=True)
-        seg.save(result, mesh_dir=mesh_dir)
+        if format == "scannet":
+            seg.save_scannet(Path(result).parent, Path(result).stem, mesh_dir=mesh_dir)
+        else:
+            seg.save(result, mesh_dir=mesh_dir)
         if png:
             from .viz import plot_segmentation
 
@@ -256,7 +277,8 @@ def _connect(client, n_workers, threads):
 
 def segment_many(paths, priors=("mug",), *, out_dir, client=None, n_workers: int | None = None,
                  threads_per_worker: int = 1, preset=None, seed: int = 0, up_axis: str = "z", mesh_dir=None,
-                 png: bool = False, overwrite: bool = False, progress: bool = False) -> BatchSummary:
+                 png: bool = False, overwrite: bool = False, progress: bool = False,
+                 format: str = "npz") -> BatchSummary:
     """Segment every scene file of `paths` on a Dask cluster, writing one result file each.
 
     Parameters
@@ -287,6 +309,10 @@ def segment_many(paths, priors=("mug",), *, out_dir, client=None, n_workers: int
         Segment scenes whose result file exists instead of skipping them.
     progress : bool
         A tqdm bar on stderr.
+    format : {'npz', 'scannet'}
+        'scannet': write the ScanNet instance benchmark's layout instead of result files, one
+        ``out_dir/<scene id>.txt`` per scene and its masks in ``out_dir/pred_mask/``
+        (`efem_np.scannet.write_submission`); scene ids must then be unique across `paths`.
 
     Returns
     -------
@@ -305,6 +331,15 @@ def segment_many(paths, priors=("mug",), *, out_dir, client=None, n_workers: int
     check_scalar(threads_per_worker, "threads_per_worker", kind=int, low=1)
     check_scalar(seed, "seed", kind=int, low=0)
     check_choice(up_axis, "up_axis", ("z", "y", "x"))
+    check_choice(format, "format", ("npz", "scannet"))
+    if format == "scannet":
+        by_id = {}
+        for scene, rel in scenes:
+            target = result_path(out_dir, rel, format)
+            if target in by_id:
+                raise ValueError(f"scenes {str(by_id[target])!r} and {str(scene)!r} have the same ScanNet scene id "
+                                 f"{target.stem!r}; the ScanNet layout holds one file per scene id")
+            by_id[target] = scene
     specs = _check_priors(priors, preset)
     if png:
         import importlib.util
@@ -319,7 +354,7 @@ def segment_many(paths, priors=("mug",), *, out_dir, client=None, n_workers: int
     summary = BatchSummary()
     todo = []
     for scene, rel in scenes:
-        target = result_path(out, rel)
+        target = result_path(out, rel, format)
         if target.exists() and not overwrite:
             summary.skipped.append({"scene": str(scene), "result": str(target)})
         else:
@@ -334,7 +369,8 @@ def segment_many(paths, priors=("mug",), *, out_dir, client=None, n_workers: int
             for scene, rel, target in todo:
                 meshes = None if mesh_dir is None else str(Path(os.fspath(mesh_dir)) / rel.parent)
                 fut = client_obj.submit(_segment_task, str(scene), str(target), sent, preset, int(seed), up_axis,
-                                        meshes, bool(png), int(threads_per_worker), pure=False, retries=0)
+                                        meshes, bool(png), int(threads_per_worker), format, pure=False,
+                                        retries=0)
                 futures[fut] = (scene, target)
             from distributed import as_completed
 

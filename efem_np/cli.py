@@ -290,8 +290,8 @@ def _add_segment(subparsers) -> None:
                     "--up-axis otherwise). Writes the result file (labels, masks, scores, categories, "
                     "rotations, translations, scales, bbox_extents) and prints a summary.")
     p.add_argument("scene", metavar="SCENE",
-                   help="scene file in metres, Z up: .npz (points, optional normals), .npy (N,3)/(N,6), or "
-                        ".ply/.pcd/.xyz")
+                   help="scene file in metres, Z up: .npz (points, optional normals), .npy (N,3)/(N,6), "
+                        ".ply/.pcd/.xyz, or a ScanNet scene folder (its *_vh_clean_2.ply)")
     p.add_argument("--prior", action="append", metavar="NAME_OR_FILE",
                    help=f"a shipped prior ({_shipped_names()}) or a weight file; repeat for several "
                         f"(default: mug)")
@@ -301,6 +301,10 @@ def _add_segment(subparsers) -> None:
                                                        "next to the scene, <SCENE stem>.result.npz for a .npz "
                                                        "scene and <SCENE name>.result.npz otherwise, e.g. "
                                                        "scan.ply.result.npz)")
+    p.add_argument("--format", choices=("npz", "scannet"), default="npz",
+                   help="npz: the result file (default). scannet: the ScanNet instance benchmark's layout in the "
+                        "folder --out (required): <scene id>.txt, one line 'pred_mask/<scene id>_<k>.txt LABEL_ID "
+                        "CONFIDENCE' per instance, and one 0/1-per-line mask file per instance")
     p.add_argument("--mesh-dir", metavar="DIR", help="also write one PLY mesh per instance into DIR")
     p.add_argument("--png", metavar="OUT.png", help="also draw the scene coloured by instance, with meshes, boxes "
                                                     "and confidences, into this PNG (needs matplotlib)")
@@ -324,13 +328,25 @@ def _cmd_segment(args) -> int:
     from .segmentation import segment
     from .solver.config import load_preset, parse_override
 
+    from .scannet import is_scannet_scan, scannet_files, scene_id_of
+
     start = time.perf_counter()
-    scene = _existing_file(args.scene, "scene", hint="segment-many takes folders")
-    out = Path(args.out) if args.out else default_result_path(scene)
-    if out.suffix != ".npz":
-        raise ValueError(f"--out must be a .npz file; got {str(out)!r}")
-    if out.is_dir():
-        raise ValueError(f"--out {out} is a folder; give the result file's name (RESULT.npz)")
+    if Path(args.scene).is_dir() and is_scannet_scan(args.scene):
+        scene = scannet_files(args.scene)["scan"]
+    else:
+        scene = _existing_file(args.scene, "scene", hint="segment-many takes folders")
+    if args.format == "scannet":
+        if not args.out:
+            raise ValueError("--format scannet needs --out DIR, the submission folder")
+        out = Path(args.out)
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"--out {out} is a file; --format scannet writes a folder")
+    else:
+        out = Path(args.out) if args.out else default_result_path(scene)
+        if out.suffix != ".npz":
+            raise ValueError(f"--out must be a .npz file; got {str(out)!r}")
+        if out.is_dir():
+            raise ValueError(f"--out {out} is a folder; give the result file's name (RESULT.npz)")
     if args.seed < 0:
         raise ValueError(f"--seed must be >= 0; got {args.seed}")
     if args.png is not None:
@@ -347,8 +363,11 @@ def _cmd_segment(args) -> int:
                   units=args.units)
     for text in seg.notes:
         _note(text)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    seg.save(out, mesh_dir=args.mesh_dir)
+    if args.format == "scannet":
+        out = seg.save_scannet(out, scene_id_of(scene), mesh_dir=args.mesh_dir)
+    else:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        seg.save(out, mesh_dir=args.mesh_dir)
     if args.png is not None:
         from .viz import plot_segmentation
 
@@ -434,6 +453,9 @@ def _add_segment_many(subparsers) -> None:
                    help="override one solver setting (YAML value, e.g. init_count=[200]); repeatable")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed of every scene (default: 0)")
     p.add_argument("--up-axis", choices=("x", "y", "z"), default="z", help="the scenes' up axis (default: z)")
+    p.add_argument("--format", choices=("npz", "scannet"), default="npz",
+                   help="npz: one result file per scene (default). scannet: the ScanNet instance benchmark's layout "
+                        "in OUT: <scene id>.txt per scene, masks in OUT/pred_mask/")
     p.add_argument("--mesh-dir", metavar="DIR", help="also write each instance's mesh (PLY) into DIR")
     p.add_argument("--png", action="store_true", help="also draw each scene beside its result (needs matplotlib)")
     p.add_argument("--overwrite", action="store_true", help="segment scenes whose result file exists again")
@@ -459,7 +481,7 @@ def _cmd_segment_many(args) -> int:
     summary = segment_many(args.scenes, tuple(args.prior or ("mug",)), out_dir=args.out, client=args.scheduler,
                            n_workers=args.workers, threads_per_worker=args.threads_per_worker, preset=preset,
                            seed=args.seed, up_axis=args.up_axis, mesh_dir=args.mesh_dir, png=args.png,
-                           overwrite=args.overwrite, progress=not args.quiet)
+                           overwrite=args.overwrite, progress=not args.quiet, format=args.format)
     lines = [f"segment-many: {len(summary.done)} segmented, {len(summary.skipped)} skipped (result exists), "
              f"{len(summary.failed)} failed, on {summary.workers} worker{'s' if summary.workers != 1 else ''} in "
              f"{summary.wall_s:.1f} s; summary {args.out}/segment-many.json"]
@@ -538,10 +560,19 @@ def _add_eval(subparsers) -> None:
         description="ScanNet-style instance AP as the EFEM authors compute it: IoU thresholds 0.50:0.05:0.90 "
                     "(AP), 0.5 (AP50) and 0.25 (AP25), masks under 100 points ignored, greedy matching by "
                     "strict IoU > threshold. Prints a table per category and setup, then one JSON line.")
-    p.add_argument("--gt", required=True, nargs="+", metavar="DIR_OR_FILE", help="scene files or folders")
+    p.add_argument("--gt", required=True, nargs="+", metavar="DIR_OR_FILE",
+                   help="scene files or folders; also ScanNet scenes as distributed (*_vh_clean_2.ply with its "
+                        "segs and aggregation JSON files beside it)")
     p.add_argument("--pred", required=True, nargs="+", metavar="DIR_OR_FILE",
-                   help="result files or folders; paired with the scenes by their path inside the folder, "
-                        "a .result ending ignored")
+                   help="result files or folders, or the ScanNet layout (<scene id>.txt and pred_mask/); paired "
+                        "with the scenes by their path inside the folder, a .result ending ignored, ScanNet scenes "
+                        "by scene id")
+    p.add_argument("--categories", default="chair", metavar="NAMES",
+                   help="ScanNet ground truth: the categories to score, comma-separated (default: chair)")
+    p.add_argument("--scannet-labels", metavar="TSV",
+                   help="ScanNet ground truth: scannetv2-labels.combined.tsv, which maps each object's label to "
+                        "its NYU40 class (chair: 5) as the benchmark does (default: the one beside the scans or up "
+                        "to three folders above; without one, objects are matched by their free-text labels)")
     p.add_argument("--class-agnostic", action="store_true",
                    help="ignore categories: every prediction may match every object")
     p.add_argument("--min-region", type=int, default=100, metavar="N",
@@ -569,8 +600,12 @@ def _cmd_eval(args) -> int:
 
     if args.min_region < 0:
         raise ValueError(f"--min-region must be >= 0; got {args.min_region}")
+    categories = [c.strip() for c in args.categories.split(",") if c.strip()]
+    if not categories:
+        raise ValueError(f"--categories must name at least one category; got {args.categories!r}")
     result = evaluate_files(args.gt, args.pred, class_agnostic=args.class_agnostic,
-                            min_region_size=args.min_region)
+                            min_region_size=args.min_region, scannet_categories=categories,
+                            scannet_labels=args.scannet_labels)
     for text in result["notes"]:
         _note(text)
     print(format_table(result))

@@ -299,13 +299,18 @@ def evaluate(gt_scenes, predictions, *, class_agnostic: bool = False,
 # Files
 
 
-def _read_prediction(path) -> dict:
+def _read_prediction(path, n_points: int | None = None) -> dict:
     """A result file's masks, scores and categories.
 
     Lenient on purpose (unlike `efem_np.io.read_result`): another method's predictions need only
     ``masks`` and ``scores`` (or ``labels`` alone, every instance at confidence 1) to be scored.
+    A ``.txt`` is a scene's summary file of the ScanNet benchmark layout (`efem_np.scannet`).
     """
     p = pathlib.Path(path)
+    if p.suffix == ".txt":
+        from .scannet import read_submission
+
+        return read_submission(p, n_points)
     try:
         with np.load(p, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
@@ -332,13 +337,25 @@ def _collect(items, what: str, results: bool) -> dict:
     Result files may sit beside their scenes (``scene_000.npz``, ``scene_000.result.npz``): a
     ground-truth folder skips files with a result ending, a prediction folder prefers them.
     """
+    from .scannet import SCAN_SUFFIX
+
+    def wanted(f: pathlib.Path, top: pathlib.Path) -> bool:
+        if f.name.startswith(".") or not f.is_file():
+            return False
+        if f.suffix == ".npz":
+            return True
+        if results:  # a ScanNet layout's summary files, not its masks
+            return f.suffix == ".txt" and "pred_mask" not in f.relative_to(top).parts[:-1]
+        return f.name.endswith(SCAN_SUFFIX)
+
+    kinds = ".npz result files or ScanNet <scene>.txt files" if results else f".npz scene files or ScanNet *{SCAN_SUFFIX}"
     out, tailed, origin = {}, set(), {}
     for item in items:
         p = pathlib.Path(os.fspath(item))
         if p.is_dir():
-            files = sorted(f for f in p.rglob("*.npz") if not f.name.startswith("."))
+            files = sorted(f for f in p.rglob("*") if wanted(f, p))
             if not files:
-                raise FileNotFoundError(f"{what} folder {str(p)!r} holds no .npz files")
+                raise FileNotFoundError(f"{what} folder {str(p)!r} holds no {kinds}")
             pairs = [(f, f.relative_to(p)) for f in files]
         elif p.is_file():
             pairs = [(p, pathlib.Path(p.name))]
@@ -362,11 +379,18 @@ def _collect(items, what: str, results: bool) -> dict:
 
 def _key(rel: pathlib.Path):
     """(pairing key, whether the name has a result ending): scene_000.npz <-> scene_000.result.npz."""
-    stem = rel.with_suffix("").as_posix()
+    stem, is_result = rel.with_suffix("").as_posix(), False
     for tail in _RESULT_TAILS:
         if stem.endswith(tail):
-            return stem[: -len(tail)], True
-    return stem, False
+            stem, is_result = stem[: -len(tail)], True
+            break
+    # a ScanNet scan pairs by its scene id: scene0000_00_vh_clean_2.ply <-> scene0000_00.txt, and
+    # <-> scene0000_00_vh_clean_2.ply.result.npz (segment) or ..._vh_clean_2.result.npz (segment-many)
+    for tail in ("_vh_clean_2.ply", "_vh_clean_2"):
+        if stem.endswith(tail):
+            stem = stem[: -len(tail)]
+            break
+    return stem, is_result
 
 
 def pair_files(gt, pred):
@@ -378,7 +402,8 @@ def pair_files(gt, pred):
         Files or folders (searched recursively for .npz). Files are paired by their path inside
         the folder without the extension (``mug_z/scene_000``), a ``.result``/``_result`` ending
         ignored (``efem-np segment`` and ``efem-np baseline`` write ``scene_000.result.npz``);
-        then by file name alone; and two lists of files of the same length in order.
+        then by file name alone; and two lists of files of the same length in order. ScanNet
+        scans (``*_vh_clean_2.ply``) and the ScanNet layout's ``<scene id>.txt`` pair by scene id.
 
     Returns
     -------
@@ -409,10 +434,16 @@ def _group_name(scene: dict) -> str:
 
 
 def evaluate_files(gt, pred, *, class_agnostic: bool = False, min_region_size: int = MIN_REGION_SIZE,
-                   curves: bool = False) -> dict:
+                   curves: bool = False, scannet_categories=("chair",), scannet_labels=None) -> dict:
     """`evaluate` per (category, setup) group of scene files and their result files.
 
     `curves` adds each class's precision-recall points, as in `evaluate`.
+
+    Ground truth may also be ScanNet scenes as distributed (``*_vh_clean_2.ply`` with its segs
+    and aggregation JSON files, `efem_np.scannet.read_scannet_scene`), scored for
+    `scannet_categories` (setup ``scannet``), their labels mapped by `scannet_labels` (ScanNet's
+    ``scannetv2-labels.combined.tsv``; None: found beside the scans, else the free-text labels).
+    Predictions may be result files or the ScanNet layout's ``<scene id>.txt``.
 
     Returns
     -------
@@ -422,12 +453,20 @@ def evaluate_files(gt, pred, *, class_agnostic: bool = False, min_region_size: i
         group's notes, prefixed with its name.
     """
     from .io import read_scene
+    from .scannet import SCAN_SUFFIX, read_label_table, read_scannet_scene
 
+    if isinstance(scannet_labels, (str, os.PathLike)):
+        scannet_labels = read_label_table(scannet_labels)
     groups: dict = {}
+    scannet_notes: list = []
     for gpath, ppath in pair_files(gt, pred):
-        scene = read_scene(gpath)
-        prediction = _read_prediction(ppath)
+        if pathlib.Path(gpath).name.endswith(SCAN_SUFFIX):
+            scene = read_scannet_scene(gpath, scannet_categories, scannet_labels)
+            scannet_notes += scene.pop("notes")
+        else:
+            scene = read_scene(gpath)
         n = len(scene["points"])
+        prediction = _read_prediction(ppath, n)
         if np.asarray(prediction["masks"]).shape[-1] != n:
             raise ValueError(f"result file {str(ppath)!r} has masks over {np.asarray(prediction['masks']).shape[-1]} "
                              f"points, but its scene {str(gpath)!r} has {n}")
@@ -446,6 +485,9 @@ def evaluate_files(gt, pred, *, class_agnostic: bool = False, min_region_size: i
         return float(np.mean(vals)) if vals else math.nan
 
     notes = [f"{g['category']}/{g['setup']}: {n}" for g in out for n in g["notes"]]
+    if scannet_notes:
+        more = f" (so for {len(scannet_notes)} scans)" if len(scannet_notes) > 1 else ""
+        notes.append(f"scannet: {scannet_notes[0]}{more}")
     return {"groups": out, "mean": {"ap": mean("ap"), "ap50": mean("ap50"), "ap25": mean("ap25")}, "notes": notes}
 
 

@@ -212,7 +212,9 @@ def read_points(path):
     Parameters
     ----------
     path : str, path-like, or a geometry object
-        A .npy holds an (N, 3) array of points or (N, 6) of points and normals. Objects of the
+        A .npy holds an (N, 3) array of points or (N, 6) of points and normals. A ScanNet scan
+        (``*_vh_clean_2.ply``, or the scene folder holding it) gives its mesh's vertices and their
+        normals (`efem_np.scannet.read_scan`). Objects of the
         libraries a pipeline already holds are taken as they are: an `open3d.geometry.PointCloud`
         (its points, and its normals if it has them), an `open3d.geometry.TriangleMesh` (its
         vertices and vertex normals), a `trimesh.PointCloud` (its vertices) or a `trimesh.Trimesh`
@@ -227,9 +229,14 @@ def read_points(path):
 
     if not isinstance(path, (str, bytes, os.PathLike)):
         return _points_of_geometry(path)
+    from .scannet import SCAN_SUFFIX, is_scannet_scan, read_scan, scannet_files
+
     p = pathlib.Path(os.fspath(path))
-    if p.is_dir():
-        raise ValueError(f"point cloud file {str(p)!r} is a folder; expected one file ({', '.join(POINT_CLOUD_SUFFIXES)})")
+    if p.is_dir() and is_scannet_scan(p):
+        p = scannet_files(p)["scan"]
+    elif p.is_dir():
+        raise ValueError(f"point cloud file {str(p)!r} is a folder; expected one file ({', '.join(POINT_CLOUD_SUFFIXES)}) "
+                         f"or a ScanNet scene folder (one *{SCAN_SUFFIX})")
     if not p.is_file():
         raise FileNotFoundError(f"point cloud file {str(p)!r} does not exist")
     ext = p.suffix.lower()
@@ -268,6 +275,9 @@ def read_points(path):
                              f"got shape {a.shape} of {a.dtype}")
         a = a.astype(np.float32)
         return np.ascontiguousarray(a[:, :3]), (np.ascontiguousarray(a[:, 3:]) if a.shape[1] == 6 else None)
+    if p.name.endswith(SCAN_SUFFIX):
+        pts, normals, _ = read_scan(p)
+        return pts, normals
     import open3d as o3d
 
     # Open3D warns on stdout and its PLY reader prints on the C stderr; a bad file should give

@@ -184,6 +184,17 @@ class Segmentation:
         if mesh_dir is not None:
             self.save_meshes(mesh_dir, stem=Path(os.fspath(path)).stem)
 
+    def save_scannet(self, folder, scene_id: str, *, mesh_dir=None) -> Path:
+        """Write the instances in the ScanNet instance benchmark's layout (`efem_np.scannet.write_submission`):
+        ``folder/<scene_id>.txt`` and one mask file per instance in ``folder/pred_mask/``. Returns
+        the summary file's path. With `mesh_dir`, also one PLY per instance, named after `scene_id`."""
+        from .scannet import write_submission
+
+        summary = write_submission(folder, scene_id, self.masks, self.scores, self.categories)
+        if mesh_dir is not None:
+            self.save_meshes(mesh_dir, stem=scene_id)
+        return summary
+
     def save_meshes(self, folder, *, stem: str = "instance") -> list[Path]:
         """Write ``<stem>_<k:03d>_<category>.ply`` per instance into `folder` (created if needed)."""
         from .io import atomic_write

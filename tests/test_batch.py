@@ -186,3 +186,50 @@ def test_cli_segment_many(prior, tmp_path):
                      (["--set", "bogus=1"], "bogus")):
         res = subprocess.run(cmd + bad, capture_output=True, text=True, timeout=300)
         assert res.returncode == 2 and res.stderr.count("\n") == 1 and msg in res.stderr, res.stderr
+
+
+def test_scannet_folders_give_their_scans_and_the_scannet_layout(client, tmp_path):
+    """A ScanNet tree: only each folder's *_vh_clean_2.ply is a scene (not _vh_clean.ply or .labels.ply);
+    --format scannet writes <scene id>.txt + pred_mask/, as `Segmentation.save_scannet` of a sequential run."""
+    import cloudpickle
+
+    import solver_helpers
+    from efem_np.scannet import read_submission
+    from efem_np.solver.config import load_preset
+
+    for k, centres in enumerate(CENTRES[:2]):
+        pts, nrm, _ = sphere_scene(centres, seed=k)
+        folder = tmp_path / "scans" / f"scene{k:04d}_00"
+        folder.mkdir(parents=True)
+        for name in ("_vh_clean_2.ply", "_vh_clean.ply", "_vh_clean_2.labels.ply"):
+            (folder / f"scene{k:04d}_00{name}").write_bytes(b"")
+        np.save(folder / "other.npy", pts)  # any other cloud in the folder is still a scene
+        import open3d as o3d
+
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
+        pcd.normals = o3d.utility.Vector3dVector(nrm.astype(np.float64))
+        o3d.io.write_point_cloud(str(folder / f"scene{k:04d}_00_vh_clean_2.ply"), pcd)
+    rel = [r.as_posix() for _, r in batch.find_scenes(tmp_path / "scans")]
+    assert rel == ["scene0000_00/other.npy", "scene0000_00/scene0000_00_vh_clean_2.ply",
+                   "scene0001_00/other.npy", "scene0001_00/scene0001_00_vh_clean_2.ply"]
+    scans = [tmp_path / "scans" / f"scene{k:04d}_00" / f"scene{k:04d}_00_vh_clean_2.ply" for k in range(2)]
+    (tmp_path / "copy").mkdir()
+    np.save(tmp_path / "copy" / "scene0000_00.npy", pts)
+    with pytest.raises(ValueError, match="same ScanNet scene id 'scene0000_00'"):
+        batch.segment_many([scans[0], tmp_path / "copy"], ("mug",), out_dir=tmp_path / "o", format="scannet")
+    cloudpickle.register_pickle_by_value(solver_helpers)
+    try:
+        chair = make_sphere_prior(tmp_path, category="chair")
+        mug_light = load_preset("mug", LIGHT)  # the chair preset's crops are for chairs, not these spheres
+        summary = batch.segment_many(scans, (chair,), out_dir=tmp_path / "sub", client=client, preset=mug_light,
+                                     format="scannet")
+    finally:
+        cloudpickle.unregister_pickle_by_value(solver_helpers)
+    assert summary.ok and len(summary.done) == 2
+    for k, scan in enumerate(scans):
+        seg = efem_np.segment(scan, priors=(chair,), preset=mug_light, seed=0)
+        seg.save_scannet(tmp_path / "seq", f"scene{k:04d}_00")
+        got = read_submission(tmp_path / "sub" / f"scene{k:04d}_00.txt")
+        want = read_submission(tmp_path / "seq" / f"scene{k:04d}_00.txt")
+        np.testing.assert_array_equal(got["masks"], want["masks"])
+        np.testing.assert_array_equal(got["scores"], want["scores"])
