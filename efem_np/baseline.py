@@ -62,11 +62,15 @@ class DBSCANConfig:
         surface points, so that blobs touching by a few points still split. For ``setup="shelf"``
         up to six planes holding 5 % of the scene each are removed (the boards and walls, which
         otherwise join every object into one blob); elsewhere that would cut planes through
-        groups of objects, so only the support is removed.
+        groups of objects, so only the support is removed. A chair ``room`` (2.5 cm voxels) removes
+        its floor and walls the same way.
         """
         base = cls()
         if category == "chair":
             base = replace(base, plane_distance=0.02, eps=0.025, min_size=0.3, max_size=2.0)
+        if category == "chair" and setup == "room":
+            # 2.5 cm voxels; the floor and the walls are planes to remove, the table tops are not
+            base = replace(base, plane_distance=0.03, eps=0.042, max_planes=6, min_plane_fraction=0.03)
         if setup == "shelf":
             base = replace(base, max_planes=6, min_plane_fraction=0.05)
         return replace(base, **overrides)

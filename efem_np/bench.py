@@ -4,8 +4,8 @@
     >>> rows = run_suite("runs/bench", methods=("efem", "dbscan"))                # doctest: +SKIP
     >>> rows = run_suite("runs/bench-quick", quick=True)                           # doctest: +SKIP
 
-**The suite.** Ten sets of scenes from `efem_np.scenes` (`SUITE`): mugs ``z``, ``so3``,
-``pile``, ``tree``, ``box``, ``shelf``; chairs ``z``, ``so3``, ``pile``; kitchen ``pile``
+**The suite.** Eleven sets of scenes from `efem_np.scenes` (`SUITE`): mugs ``z``, ``so3``,
+``pile``, ``tree``, ``box``, ``shelf``; chairs ``z``, ``so3``, ``pile``, ``room``; kitchen ``pile``
 (bottles, bowls, cans and mugs). Each set is made twice:
 
 - ``generated``: procedural shapes. The generator draws their shape seeds from 3,000,000 up
@@ -79,7 +79,7 @@ __all__ = ["SUITE", "QUICK_SUITE", "QUICK_SCENE", "QUICK_EFEM", "METHODS", "PRIO
            "update_readme", "machine_info", "default_meshes_dir", "default_dev_scenes_dir"]
 
 SUITE = (("mug", "z"), ("mug", "so3"), ("mug", "pile"), ("mug", "tree"), ("mug", "box"), ("mug", "shelf"),
-         ("chair", "z"), ("chair", "so3"), ("chair", "pile"), ("kitchen", "pile"))
+         ("chair", "z"), ("chair", "so3"), ("chair", "pile"), ("chair", "room"), ("kitchen", "pile"))
 """(category, setup) of the full suite's sets."""
 
 QUICK_SUITE = (("mug", "z"),)
@@ -914,9 +914,11 @@ def _header(report: dict) -> list:
 PAPER_EFEM = {("mug", "z"): (78.4, 99.8), ("mug", "so3"): (79.3, 99.8), ("mug", "pile"): (68.2, 96.8),
               ("mug", "tree"): (68.8, 99.0), ("mug", "box"): (59.9, 77.0), ("mug", "shelf"): (48.7, 72.4),
               ("chair", "z"): (93.1, 99.2), ("chair", "so3"): (86.1, 97.4), ("chair", "pile"): (75.3, 88.0),
+              ("chair", "room"): (24.6, 50.8),
               ("kitchen", "z"): (69.4, 83.4), ("kitchen", "so3"): (67.6, 83.1), ("kitchen", "pile"): (60.1, 78.9)}
 """The paper's EFEM AP / AP50 (%) on its synthetic test scenes (SynMugs, SynChairs, SynKit: its
-compact results tables), per (category, setup)."""
+compact results tables), per (category, setup); for the chair ``room``, its ScanNet chairs (real
+scans, the nearest the paper has to a furnished room)."""
 
 
 def _paper_table(report: dict) -> list:
@@ -934,7 +936,8 @@ def _paper_table(report: dict) -> list:
 
     lines = ["### Against the paper", "",
              "AP / AP50 in %. The paper's EFEM figures are on its synthetic test scenes of ShapeNet objects "
-             "(SynMugs, SynChairs, SynKit); efem_np's are on this suite's scenes of the same setup.", "",
+             "(SynMugs, SynChairs, SynKit), and for chair_room its ScanNet chairs; efem_np's are on this suite's "
+             "scenes of the same setup.", "",
              "| set | paper EFEM | EFEM, real meshes | EFEM, generated shapes | DBSCAN, real meshes |",
              "|---|---|---|---|---|"]
     for (cat, setup), (ap, ap50) in PAPER_EFEM.items():

@@ -507,7 +507,8 @@ def _add_make_scenes(subparsers) -> None:
                         + (f"; no prior ships for {', '.join(without)} (scenes for evaluating other methods only)"
                            if without else ""))
     p.add_argument("--setup", required=True, type=str.lower, choices=SETUPS,
-                   help="z, so3, pile, tree (mugs), box or shelf; chairs z, so3, pile")
+                   help="z, so3, pile, tree (mugs), box or shelf; chairs z, so3, pile, room (a furnished room, "
+                        "scanned as ScanNet is)")
     p.add_argument("--n", type=int, default=10, metavar="N", help="number of scenes (default: 10)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the first scene; scene i has "

@@ -86,6 +86,20 @@ def test_setup_and_category_defaults():
     assert (chair.eps, chair.plane_distance, chair.max_size) == (0.03, 0.02, 2.0)
 
 
+def test_a_room_loses_its_floor_and_walls_before_clustering():
+    from efem_np.scenes import make_scene
+
+    scene = make_scene("chair", "room", 1, n_objects=3, width=240, height=180)
+    pts, bg = scene["points"], scene["instance"] < 0
+    res = dbscan_segment(pts, config=DBSCANConfig.for_category("chair", "room"))
+    assert len(res["masks"]) >= 3
+    taken = res["masks"].any(axis=0)
+    on_planes = bg & ((pts[:, 2] < 0.02) | (np.abs(pts[:, 0]) > np.abs(pts[:, 0]).max() - 0.03)
+                      | (np.abs(pts[:, 1]) > np.abs(pts[:, 1]).max() - 0.03))
+    assert on_planes.sum() > 0.3 * len(pts)
+    assert np.count_nonzero(taken & on_planes) < 0.02 * np.count_nonzero(taken)
+
+
 def test_bad_input_is_refused():
     with pytest.raises(ValueError, match=r"`points` must be an \(N, 3\) array"):
         dbscan_segment(np.zeros((10, 2)))

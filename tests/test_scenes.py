@@ -63,8 +63,72 @@ def test_chairs_stand_on_a_floor_with_coarser_voxels():
     assert np.ptp(bg[:, 0]) > 1.0  # a floor, not a table top
     d = np.linalg.norm(scene["points"][1:200] - scene["points"][:199], axis=1)
     assert np.median(d) > 0.01  # 1.5 cm voxels
-    with pytest.raises(ValueError, match="`setup` must be one of 'z', 'so3', 'pile' for chair"):
+    with pytest.raises(ValueError, match="`setup` must be one of 'z', 'so3', 'pile', 'room' for chair"):
         make_scene("chair", "tree", 0)
+
+
+def _chairs(n):
+    from efem_np.scenes.generate import _recentre
+    from efem_np.shapes import generate
+
+    return [_recentre(generate("chair", HELD_OUT_SEED + i)) for i in range(n)]
+
+
+def test_room_chairs_stand_inside_apart_and_never_under_a_table():
+    for seed in range(3):
+        objs = _chairs(5)
+        lay = layout_scene(objs, [1.0] * 5, "room", np.random.default_rng(seed), support="floor")
+        assert lay.cameras == "room" and lay.support == "floor"
+        hx, hy = lay.room_half
+        names = [n for n, _ in lay.background]
+        assert {"floor", "wall_0", "wall_3", "cabinet", "table_0"} <= set(names)
+        world = _world(objs, lay.placements)
+        tops = [m for n, m in lay.background if n.startswith("table_") and "leg" not in n]
+        furniture = [m for n, m in lay.background if n.startswith("table") or n == "cabinet"]
+        for p, w in zip(lay.placements, world):
+            np.testing.assert_allclose(p.rotation[:, 2], [0, 0, 1], atol=1e-12)
+            assert w.vertices[:, 2].min() == pytest.approx(0.0, abs=1e-9)
+            assert np.all(np.abs(w.vertices[:, 0]) < hx) and np.all(np.abs(w.vertices[:, 1]) < hy)
+            for top in tops:  # no chair vertex below a table top's footprint
+                lo, hi = top.bounds
+                rot = np.linalg.svd(top.vertices[:, :2] - top.vertices[:, :2].mean(0))[2]
+                local = (w.vertices[:, :2] - top.vertices[:, :2].mean(0)) @ rot.T
+                half = np.abs((top.vertices[:, :2] - top.vertices[:, :2].mean(0)) @ rot.T).max(0)
+                assert not np.any(np.all(np.abs(local) < half, axis=1))
+            assert min(_min_gap(w, f) for f in furniture) > 0.01
+        gaps = [_min_gap(world[i], world[j]) for i in range(5) for j in range(i)]
+        assert min(gaps) > 0.05
+
+
+def test_a_room_is_scanned_with_walls_and_holes():
+    scene = make_scene("chair", "room", 0, n_objects=3, **SMALL)
+    k = _check_contract(scene)
+    assert k >= 2 and scene["setup"] == "room"
+    bg = scene["points"][scene["instance"] < 0]
+    assert np.ptp(bg[:, 0]) > 3.5 and np.ptp(bg[:, 1]) > 3.0  # a room, not a patch of floor
+    assert 1.9 < bg[:, 2].max() <= 2.2 + 0.05  # walls, cut at 2.2 m
+    d = np.linalg.norm(scene["points"][1:200] - scene["points"][:199], axis=1)
+    assert np.median(d) > 0.02  # 2.5 cm voxels
+    again = make_scene("chair", "room", 0, n_objects=3, **SMALL)
+    np.testing.assert_array_equal(scene["points"], again["points"])
+
+
+def test_scan_holes_cut_balls_out_of_the_cloud():
+    from efem_np.scenes.render import scan_holes
+
+    pts = np.random.default_rng(0).uniform(-1, 1, size=(20000, 3))
+    keep = scan_holes(pts, np.random.default_rng(1), n=(3, 3), radius=(0.2, 0.2))
+    assert 0 < np.count_nonzero(~keep) < len(pts) // 4
+    # the cut is a union of balls of radius 0.2 around cloud points: every cut point lies in such a
+    # ball that was cut whole, and no kept point does
+    from scipy.spatial import cKDTree
+
+    balls = cKDTree(pts).query_ball_point(pts, 0.2)
+    whole = [b for b in balls if not keep[b].any()]
+    covered = np.zeros(len(pts), bool)
+    for b in whole:
+        covered[b] = True
+    np.testing.assert_array_equal(covered, ~keep)
 
 
 def test_kitchen_scenes_hold_several_categories():

@@ -3,8 +3,8 @@
 SETUPS = ("z", "so3", "pile", "tree", "box", "shelf")
 """Table-top setups (the paper's mug setups; ``tree`` needs objects with a handle)."""
 
-CHAIR_SETUPS = ("z", "so3", "pile")
-"""Setups for chairs, which stand on a floor."""
+CHAIR_SETUPS = ("z", "so3", "pile", "room")
+"""Setups for chairs, which stand on a floor (``room``: among walls, tables and a cabinet, seen as a scan)."""
 
 KITCHEN = ("bottle", "bowl", "can", "mug")
 """The categories of ``kitchen`` scenes (the authors' kitchen prior)."""

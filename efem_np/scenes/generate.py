@@ -19,7 +19,7 @@ import trimesh
 from .._validate import check_scalar
 from ._names import CATEGORIES, CHAIR_SETUPS, KITCHEN, SETUPS
 from .layout import handle_hook, layout_scene
-from .render import camera_rig, render_scene
+from .render import camera_rig, render_scene, room_rig, scan_holes
 
 __all__ = ["CATEGORIES", "HELD_OUT_SEED", "make_scene", "make_scenes", "load_objects", "scene_defaults"]
 
@@ -36,8 +36,15 @@ _N_OBJECTS = {"z": (4, 8), "so3": (4, 8), "pile": (5, 8), "tree": (3, 6), "box":
 _N_CHAIRS = (3, 5)
 
 
-def scene_defaults(category: str) -> dict:
-    """Rendering defaults: the dev scenes' noise and voxel sizes (1.5 mm / 3 mm; chairs 5 mm / 1.5 cm)."""
+def scene_defaults(category: str, setup: str | None = None) -> dict:
+    """Rendering defaults: the dev scenes' noise and voxel sizes (1.5 mm / 3 mm; chairs 5 mm / 1.5 cm).
+
+    A chair ``room`` is a ScanNet-like scan instead: 2.5 cm voxels and 6 mm depth noise, and holes
+    (`efem_np.scenes.render.scan_holes`). A real ScanNet room of 86k points held chairs of about 620
+    points, which is 2.5-3 cm between points on a chair; the walls are kept up to 2.2 m.
+    """
+    if category == "chair" and setup == "room":
+        return {"noise": 0.006, "voxel": 0.025, "rig_scale": 1.0, "margin": 0.02, "support": "floor", "holes": True}
     if category == "chair":
         return {"noise": 0.005, "voxel": 0.015, "rig_scale": 3.3, "margin": 0.4, "support": "floor"}
     return {"noise": 0.0015, "voxel": 0.003, "rig_scale": 1.0, "margin": 0.08, "support": "table"}
@@ -150,7 +157,7 @@ def make_scene(category: str, setup: str, seed: int, meshes=None, *, n_objects=N
         One of `CATEGORIES`.
     setup : str
         ``z``, ``so3``, ``pile``, ``tree`` (mugs), ``box`` or ``shelf``; chairs ``z``, ``so3``,
-        ``pile`` (see `efem_np.scenes.layout`).
+        ``pile``, ``room`` (see `efem_np.scenes.layout`).
     seed : int
         The scene is a function of (category, setup, seed, the objects, the settings).
     meshes : None, folder or list, optional
@@ -176,7 +183,7 @@ def make_scene(category: str, setup: str, seed: int, meshes=None, *, n_objects=N
     category, setup = _check_category_setup(category, setup)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"The parameter `seed` must be a non-negative int; got {seed!r}")
-    defaults = scene_defaults(category)
+    defaults = scene_defaults(category, setup)
     noise = defaults["noise"] if noise is None else check_scalar(noise, "noise", low=0)
     voxel = defaults["voxel"] if voxel is None else check_scalar(voxel, "voxel", low=0, low_inclusive=False)
     for name, v in (("width", width), ("height", height)):
@@ -232,7 +239,9 @@ def make_scene(category: str, setup: str, seed: int, meshes=None, *, n_objects=N
     lo, hi = allv.min(axis=0), allv.max(axis=0)
     centre = np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), 0.0])
     scale = defaults["rig_scale"]
-    if lay.cameras == "corners":
+    if lay.cameras == "room":
+        eyes, targets = room_rig(lay.room_half, rng)
+    elif lay.cameras == "corners":
         half = float(np.abs(allv[:, :2] - centre[:2]).max())
         scale *= max(1.0, half / (0.3 * defaults["rig_scale"]))
         eyes, targets = camera_rig("corners", scale=scale, centre=centre, target_z=0.35 * hi[2] / scale,
@@ -242,10 +251,17 @@ def make_scene(category: str, setup: str, seed: int, meshes=None, *, n_objects=N
         eyes, targets = camera_rig("front", scale=scale, centre=centre, target_z=0.5 * hi[2] / scale,
                                    jitter=0.01, rng=rng)
     m = defaults["margin"]
-    crop = (np.array([lo[0] - m, lo[1] - m, -0.05]), np.array([hi[0] + m, hi[1] + m, hi[2] + m]))
+    if lay.room_half is not None:  # the room's inside, walls included
+        crop = (np.array([-lay.room_half[0] - m, -lay.room_half[1] - m, -0.05]),
+                np.array([lay.room_half[0] + m, lay.room_half[1] + m, 2.2]))
+    else:
+        crop = (np.array([lo[0] - m, lo[1] - m, -0.05]), np.array([hi[0] + m, hi[1] + m, hi[2] + m]))
     labels = list(range(len(world))) + [-1] * len(bg)
     out = render_scene(world + bg, labels, eyes, targets, width=width, height=height, fov_deg=fov_deg,
                        noise=noise, voxel=voxel, crop=crop, normals=normals, rng=rng)
+    if defaults.get("holes"):
+        keep = scan_holes(out["points"], rng)
+        out = {k: v[keep] for k, v in out.items()}
 
     # keep the objects some camera sees, numbered 0..K-1 in placement order
     seen = np.unique(out["label"][out["label"] >= 0])

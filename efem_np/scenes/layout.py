@@ -11,7 +11,11 @@ a floor for chairs:
   piles are denser and less stable than real ones, and nothing interpenetrates);
 - ``tree``: mugs hanging by their handles on the branches of a mug tree, spread over its height;
 - ``box``: ``z`` plus cuboid distractors, which belong to the background;
-- ``shelf``: upright on the two levels of a shelf that is open on one side (-y) only.
+- ``shelf``: upright on the two levels of a shelf that is open on one side (-y) only;
+- ``room`` (chairs): upright with a random yaw in a furnished room, a floor and four walls 2.6 m
+  high, one or two tables on legs and a cabinet against a wall; chairs stand free or close to a
+  table's sides, never under it, and apart from the walls (a ScanNet-like room; the cameras
+  and the scan's holes are `efem_np.scenes.render`'s).
 
 The layout is a pure function of the objects and a `np.random.Generator`; a placement is a
 rotation, a translation and a uniform scale, ``world = R @ (s * p) + t``.
@@ -68,8 +72,11 @@ class Layout:
         Poses of the distractor cuboids (``box`` only; centre and rotation).
     box_extents : (B, 3) float64
     cameras : str
-        Which rig suits the scene: ``"corners"`` (the table-corner rig) or ``"front"`` (shelf).
+        Which rig suits the scene: ``"corners"`` (the table-corner rig), ``"front"`` (shelf) or
+        ``"room"`` (views from inside a room, `efem_np.scenes.render.room_rig`).
     support : {"table", "floor"}
+    room_half : (2,) float64 or None
+        Half the room's inner size in x and y (``room`` only; the room is centred on the origin).
     """
 
     placements: list
@@ -78,6 +85,7 @@ class Layout:
     box_extents: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     cameras: str = "corners"
     support: str = "table"
+    room_half: np.ndarray | None = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -155,7 +163,8 @@ def _footprint_radius(points: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def _scatter(radii, rng, *, half_extent=None, gap=_GAP, keep_out=None, tries=300):
-    """Centres for discs of `radii` that do not overlap, in a square grown until they fit.
+    """Centres for discs of `radii` that do not overlap, in a square (or an x-by-y rectangle, when
+    `half_extent` is a pair) grown until they fit.
 
     `keep_out` is a list of (centre, radius) discs already taken. Returns (K, 2) centres.
     """
@@ -169,7 +178,10 @@ def _scatter(radii, rng, *, half_extent=None, gap=_GAP, keep_out=None, tries=300
         for r in radii:
             lim = half_extent - r
             for _ in range(tries):
-                c = rng.uniform(-lim, lim, size=2) if lim > 0 else np.zeros(2)
+                if np.ndim(lim):  # a rectangle (the room): both sides must hold the disc
+                    c = rng.uniform(-lim, lim) if np.all(lim > 0) else np.zeros(2)
+                else:
+                    c = rng.uniform(-lim, lim, size=2) if lim > 0 else np.zeros(2)
                 if all(np.linalg.norm(c - c2) >= r + r2 + gap for c2, r2 in taken):
                     break
             else:
@@ -389,6 +401,63 @@ def _shelf(objects, scales, rng):
     return placements, parts
 
 
+_WALL_H = 2.6       # room height (m)
+_WALL_T = 0.1       # wall thickness (m)
+
+
+def _table(length, width, height, centre_xy, yaw) -> list:
+    """A table as meshes: a 4 cm top and four 5 cm square legs set 5 cm in from its corners."""
+    rot = _rot_z(yaw)
+    c = np.array([centre_xy[0], centre_xy[1], 0.0])
+    parts = [_box([length, width, 0.04], c + rot @ [0, 0, height - 0.02], rot)]
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            leg = [sx * (length / 2 - 0.075), sy * (width / 2 - 0.075), (height - 0.04) / 2]
+            parts.append(_box([0.05, 0.05, height - 0.04], c + rot @ leg, rot))
+    return parts
+
+
+def _room(objects, scales, rng):
+    """Chairs among the furniture of a room (the ``room`` setup)."""
+    half = np.array([rng.uniform(2.0, 3.0), rng.uniform(1.75, 2.5)])
+    hx, hy = half
+    background = [("floor", _box([2 * hx + 2 * _WALL_T, 2 * hy + 2 * _WALL_T, 0.05], [0, 0, -0.025]))]
+    for k, (ext, centre) in enumerate([([_WALL_T, 2 * hy + 2 * _WALL_T, _WALL_H], [hx + _WALL_T / 2, 0, _WALL_H / 2]),
+                                       ([_WALL_T, 2 * hy + 2 * _WALL_T, _WALL_H], [-hx - _WALL_T / 2, 0, _WALL_H / 2]),
+                                       ([2 * hx, _WALL_T, _WALL_H], [0, hy + _WALL_T / 2, _WALL_H / 2]),
+                                       ([2 * hx, _WALL_T, _WALL_H], [0, -hy - _WALL_T / 2, _WALL_H / 2])]):
+        background.append((f"wall_{k}", _box(ext, centre)))
+    # a cabinet against a random wall
+    depth, width, height = rng.uniform(0.4, 0.6), rng.uniform(0.8, 1.6), rng.uniform(0.8, 1.2)
+    side = int(rng.integers(4))
+    along = rng.uniform(-1, 1) * ((hy if side < 2 else hx) - width / 2 - 0.1)
+    if side < 2:
+        sign = 1 if side == 0 else -1
+        cab_c, cab_ext = [sign * (hx - depth / 2), along], [depth, width, height]
+    else:
+        sign = 1 if side == 2 else -1
+        cab_c, cab_ext = [along, sign * (hy - depth / 2)], [width, depth, height]
+    background.append(("cabinet", _box(cab_ext, [cab_c[0], cab_c[1], height / 2])))
+    # tables: each kept free as a row of discs along its length, so chairs can come close to its sides
+    n_tables = int(rng.integers(1, 3))
+    dims = [(rng.uniform(1.2, 1.8), rng.uniform(0.7, 0.9), rng.uniform(0.72, 0.76)) for _ in range(n_tables)]
+    cab_r = 0.5 * math.hypot(*cab_ext[:2])
+    table_centres = _scatter([0.5 * math.hypot(d[0], d[1]) for d in dims], rng, half_extent=half - 0.9, gap=0.9,
+                             keep_out=[(np.asarray(cab_c), cab_r + 0.9)])
+    keep_out = [(np.asarray(cab_c), cab_r)]
+    for k, ((length, width, height), c) in enumerate(zip(dims, table_centres)):
+        yaw = float(rng.choice([0.0, math.pi / 2])) + rng.normal(0, 0.05)
+        for j, part in enumerate(_table(length, width, height, c, yaw)):
+            background.append((f"table_{k}" if j == 0 else f"table_{k}_leg_{j}", part))
+        axis = _rot_z(yaw)[:2, 0]
+        n_discs = int(math.ceil(length / width))
+        for t in np.linspace(-(length - width) / 2, (length - width) / 2, n_discs):
+            keep_out.append((np.asarray(c) + t * axis, width / 2 * math.sqrt(2)))
+    rots = [_rot_z(rng.uniform(0, 2 * math.pi)) for _ in objects]
+    placements = _separate(objects, scales, rng, rots, gap=0.1, extra_discs=keep_out, half_extent=half - 0.05)
+    return placements, background, half
+
+
 def layout_scene(objects, scales, setup: str, rng, *, names=None, support: str = "table",
                  n_boxes=None) -> Layout:
     """Place `objects` for `setup`.
@@ -424,6 +493,9 @@ def layout_scene(objects, scales, setup: str, rng, *, names=None, support: str =
             return Layout(_separate(objects, scales, rng, rots, gap=gap), [floor], support="floor")
         if setup == "pile":
             return Layout(_drop(objects, scales, rng, spread=0.2), [floor], support="floor")
+        if setup == "room":
+            placements, background, half = _room(objects, scales, rng)
+            return Layout(placements, background, cameras="room", support="floor", room_half=half)
         raise ValueError(f"The parameter `setup` must be one of {', '.join(map(repr, CHAIR_SETUPS))} for chairs; "
                          f"got {setup!r}")
     table = ("table", _box([1.4, 1.0, 0.03], [0, 0, -0.015]))

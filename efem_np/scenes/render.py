@@ -11,7 +11,7 @@ import numpy as np
 
 from .._validate import as_rng, check_scalar
 
-__all__ = ["camera_rig", "cast_views", "voxel_fuse", "oriented_normals", "render_scene"]
+__all__ = ["camera_rig", "room_rig", "scan_holes", "cast_views", "voxel_fuse", "oriented_normals", "render_scene"]
 
 
 def camera_rig(kind: str, *, scale: float = 1.0, centre=(0.0, 0.0, 0.0), target_z: float = 0.05,
@@ -51,6 +51,63 @@ def camera_rig(kind: str, *, scale: float = 1.0, centre=(0.0, 0.0, 0.0), target_
     eyes = eyes + rng.normal(0.0, jitter, size=eyes.shape) if jitter else eyes
     c = np.asarray(centre, np.float64)
     return eyes * scale + c, targets * scale + c
+
+
+def room_rig(room_half, rng, *, n_views: int = 12, inset: float = 0.4, height=(1.1, 1.7)):
+    """Views from inside a room, as a handheld scan sweeps it: eyes spread along the walls, each
+    looking across the room at a random point 0.2-0.9 m above the floor.
+
+    Parameters
+    ----------
+    room_half : (2,) float
+        Half the room's inner size in x and y (the room is centred on the origin).
+    rng : np.random.Generator
+    n_views : int
+    inset : float
+        Distance of the eyes from the walls, metres.
+    height : (float, float)
+        Range of the eyes' heights, metres.
+
+    Returns
+    -------
+    eyes, targets : (n_views, 3) float64
+    """
+    hx, hy = (float(v) - inset for v in room_half)
+    # evenly around the room's perimeter, with a random start, so every wall is seen from afar
+    perimeter = 4 * (hx + hy)
+    u = (rng.uniform(0, 1) + np.arange(n_views) / n_views) * perimeter
+    eyes = np.empty((n_views, 3))
+    for k, d in enumerate(u % perimeter):
+        for x0, y0, dx, dy, length in ((-hx, -hy, 1, 0, 2 * hx), (hx, -hy, 0, 1, 2 * hy), (hx, hy, -1, 0, 2 * hx),
+                                       (-hx, hy, 0, -1, 2 * hy)):
+            if d <= length:
+                eyes[k, :2] = (x0 + dx * d, y0 + dy * d)
+                break
+            d -= length
+    eyes[:, 2] = rng.uniform(*height, size=n_views)
+    targets = np.stack([rng.uniform(-0.7, 0.7, n_views) * hx, rng.uniform(-0.7, 0.7, n_views) * hy,
+                        rng.uniform(0.2, 0.9, n_views)], axis=1)
+    return eyes, targets
+
+
+def scan_holes(points, rng, *, n=(4, 10), radius=(0.1, 0.35)):
+    """Which points survive the holes of a real scan: balls around random scan points are cut out.
+
+    Reconstructed scans miss what the sweep never covered (dark, shiny or occluded parts); a ball
+    around a scan point also cuts into any object there, as such gaps do.
+
+    Returns
+    -------
+    keep : (N,) bool
+    """
+    points = np.asarray(points, np.float64)
+    keep = np.ones(len(points), bool)
+    if not len(points):
+        return keep
+    for _ in range(int(rng.integers(n[0], n[1] + 1))):
+        centre = points[int(rng.integers(len(points)))]
+        keep &= np.linalg.norm(points - centre, axis=1) > rng.uniform(*radius)
+    return keep
 
 
 def _scene_with_ids(meshes):
