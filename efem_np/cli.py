@@ -493,7 +493,7 @@ def _cmd_segment_many(args) -> int:
 # -- make-scenes, eval, baseline (the benchmark's scenes, scoring and classical baseline) --------
 
 def _add_make_scenes(subparsers) -> None:
-    from .scenes._names import CATEGORIES, SETUPS  # names only: --help stays fast
+    from .scenes._names import CATEGORIES, CHAIR_SETUPS, SETUPS  # names only: --help stays fast
 
     p = subparsers.add_parser(
         "make-scenes", help="generate synthetic table-top (or floor) scenes with ground truth",
@@ -506,7 +506,8 @@ def _add_make_scenes(subparsers) -> None:
                    help="object category (kitchen: bottles, bowls, cans and mugs together)"
                         + (f"; no prior ships for {', '.join(without)} (scenes for evaluating other methods only)"
                            if without else ""))
-    p.add_argument("--setup", required=True, type=str.lower, choices=SETUPS,
+    setups = SETUPS + tuple(s for s in CHAIR_SETUPS if s not in SETUPS)
+    p.add_argument("--setup", required=True, type=str.lower, choices=setups,
                    help="z, so3, pile, tree (mugs), box or shelf; chairs z, so3, pile, room (a furnished room, "
                         "scanned as ScanNet is)")
     p.add_argument("--n", type=int, default=10, metavar="N", help="number of scenes (default: 10)")

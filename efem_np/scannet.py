@@ -34,7 +34,8 @@ import re
 import numpy as np
 
 __all__ = ["LABEL_IDS", "NYU40_IDS", "RAW_LABELS", "LABEL_TABLE_NAME", "is_scannet_scan", "scannet_files",
-           "read_label_table", "read_scannet_scene", "write_submission", "read_submission"]
+           "read_label_table", "read_scannet_scene", "read_scan", "write_scannet_scene", "write_submission",
+           "read_submission"]
 
 SCAN_SUFFIX = "_vh_clean_2.ply"
 SEGS_SUFFIX = "_vh_clean_2.0.010000.segs.json"
@@ -232,7 +233,7 @@ def read_scan(path):
 
     The normals are the mesh's vertex normals (area-weighted face normals, as the authors take
     them from this file), which a reconstructed mesh orients consistently outwards; a scan without
-    faces has none (None).
+    faces has those its vertices carry, if any, else None.
     """
     import open3d as o3d
 
@@ -250,6 +251,8 @@ def read_scan(path):
     if len(mesh.triangles):
         mesh.compute_vertex_normals()
         normals = np.asarray(mesh.vertex_normals, dtype=np.float32)
+    elif mesh.has_vertex_normals():  # a vertex-only file that carries its normals
+        normals = np.asarray(mesh.vertex_normals, dtype=np.float32)
     colors = (np.clip(np.asarray(mesh.vertex_colors) * 255.0 + 0.5, 0, 255).astype(np.uint8)
               if mesh.has_vertex_colors() else None)
     return points, normals, colors
@@ -262,6 +265,68 @@ def scene_id_of(path) -> str:
     if m:
         return m.group(1)
     return name.split(".")[0]
+
+
+def write_scannet_scene(folder, scene_id: str, points, instance, labels, *, normals=None, colors=None,
+                        faces=None) -> pathlib.Path:
+    """Write a labelled cloud or mesh in ScanNet's layout, so ScanNet's tools (and this package's) read it.
+
+    Parameters
+    ----------
+    folder : str or path-like
+        The scene folder to create (``scans/scene0000_00``); it must not exist yet, so that nothing
+        is overwritten.
+    scene_id : str
+    points : (N, 3) float
+    instance : (N,) int
+        Object index per point, −1 for none.
+    labels : sequence of str
+        The free-text label of each object index (``labels[k]`` for instance k), e.g. "chair".
+    normals : (N, 3) float, optional
+        Stored with the vertices (read back where the file has no faces).
+    colors : (N, 3) uint8, optional
+        Grey where absent.
+    faces : (F, 3) int, optional
+
+    Each object is one over-segment (segment id = instance index), and the unlabelled points are
+    segment −1, which no group names. Returns the scan's path.
+    """
+    import open3d as o3d
+
+    from .io import atomic_write
+
+    out = pathlib.Path(os.fspath(folder))
+    if out.exists():
+        raise FileExistsError(f"ScanNet folder {str(out)!r} exists already; write a new scene into a new folder")
+    points = np.asarray(points, np.float64)
+    instance = np.asarray(instance).astype(np.int64)
+    if points.ndim != 2 or points.shape[1] != 3 or instance.shape != (len(points),):
+        raise ValueError(f"The parameters `points` (N, 3) and `instance` (N,) must agree; got {points.shape} and "
+                         f"{instance.shape}")
+    k = int(instance.max()) + 1 if len(instance) else 0
+    if len(labels) < k:
+        raise ValueError(f"The parameter `labels` must name each of the {k} objects; got {len(labels)}")
+    if not re.fullmatch(r"[A-Za-z0-9_.-]+", scene_id):
+        raise ValueError(f"The parameter `scene_id` must be a plain file name (letters, digits, _ . -); got {scene_id!r}")
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(points), o3d.utility.Vector3iVector(
+        np.zeros((0, 3), np.int32) if faces is None else np.asarray(faces, np.int32)))
+    if normals is not None:
+        mesh.vertex_normals = o3d.utility.Vector3dVector(np.asarray(normals, np.float64))
+    rgb = np.full((len(points), 3), 128, np.uint8) if colors is None else np.asarray(colors, np.uint8)
+    mesh.vertex_colors = o3d.utility.Vector3dVector(rgb / 255.0)
+    out.mkdir(parents=True)
+    tmp = out / f".{scene_id}{SCAN_SUFFIX}"  # Open3D writes by name: write beside, then rename
+    if not o3d.io.write_triangle_mesh(str(tmp), mesh, write_ascii=False, write_vertex_normals=normals is not None,
+                                      write_vertex_colors=True):
+        raise OSError(f"could not write {str(tmp)!r}")
+    os.replace(tmp, out / f"{scene_id}{SCAN_SUFFIX}")
+    with atomic_write(out / f"{scene_id}{SEGS_SUFFIX}", "w") as f:
+        json.dump({"sceneId": scene_id, "segIndices": instance.tolist()}, f)
+    groups = [{"id": i, "objectId": i, "segments": [i], "label": str(labels[i])} for i in range(k)]
+    with atomic_write(out / f"{scene_id}{AGGREGATION_SUFFIX}", "w") as f:
+        json.dump({"sceneId": f"scannet.{scene_id}", "segGroups": groups,
+                   "segmentsFile": f"scannet.{scene_id}{SEGS_SUFFIX}"}, f)
+    return out / f"{scene_id}{SCAN_SUFFIX}"
 
 
 # -- the benchmark's prediction layout ------------------------------------------------------------

@@ -12,6 +12,7 @@ import pytest
 import trimesh
 
 import efem_np
+import efem_np.scannet
 from efem_np.cli import main
 from efem_np.evaluate import evaluate_files
 from efem_np.scannet import LABEL_IDS, read_scannet_scene, read_submission, write_submission
@@ -220,3 +221,20 @@ def test_segment_writes_the_scannet_layout_and_eval_reads_it_back(tmp_path, caps
     np.testing.assert_array_equal(layout["masks"], npz["masks"])
     assert main(["segment", str(folder), "--format", "scannet", *quick]) == 2
     assert "--format scannet needs --out DIR" in capsys.readouterr().err
+
+
+def test_write_scannet_scene_reads_back(tmp_path):
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-1, 1, size=(300, 3))
+    inst = np.repeat([-1, 0, 1], 100)
+    nrm = np.tile([0.0, 0.0, 1.0], (300, 1))
+    scan = efem_np.scannet.write_scannet_scene(tmp_path / "scans" / "scene0042_00", "scene0042_00", pts, inst,
+                                               ["office chair", "table"], normals=nrm)
+    assert scan.name == "scene0042_00_vh_clean_2.ply"
+    scene = read_scannet_scene(scan.parent)
+    np.testing.assert_allclose(scene["points"], pts, atol=1e-6)
+    np.testing.assert_allclose(scene["normals"], nrm, atol=1e-6)  # no faces: the vertices' own normals
+    np.testing.assert_array_equal(scene["instance"], inst)
+    np.testing.assert_array_equal(scene["semantic"], np.repeat([0, 1, 0], 100))
+    with pytest.raises(FileExistsError, match="exists already"):
+        efem_np.scannet.write_scannet_scene(scan.parent, "scene0042_00", pts, inst, ["chair", "table"])
