@@ -346,8 +346,8 @@ def write_submission(out_dir, scene_id: str, masks, scores, categories) -> pathl
     categories : (K,) str
         Each a key of `LABEL_IDS`.
 
-    Every file is written atomically, the mask files first and the summary last, so a summary
-    never names a missing mask. Mask files of this scene beyond the K written (left by an earlier
+    Every file is written atomically: an earlier summary of the scene is removed, then the mask
+    files are written and the summary last, so a summary never names a missing or an older mask. Mask files of this scene beyond the K written (left by an earlier
     run with more instances) are removed, so the folder holds one consistent answer.
     """
     from .io import atomic_write
@@ -366,6 +366,9 @@ def write_submission(out_dir, scene_id: str, masks, scores, categories) -> pathl
         raise ValueError(f"The parameter `scene_id` must be a plain file name (letters, digits, _ . -); got {scene_id!r}")
     out = pathlib.Path(os.fspath(out_dir))
     (out / "pred_mask").mkdir(parents=True, exist_ok=True)
+    # an earlier summary goes first: were this write to stop half-way, no summary would name a
+    # mix of old and new masks (and segment-many would redo the scene)
+    (out / f"{scene_id}.txt").unlink(missing_ok=True)
     lines = []
     for k in range(len(masks)):
         rel = f"pred_mask/{scene_id}_{k:03d}.txt"

@@ -114,7 +114,7 @@ def test_without_a_label_table_the_free_text_labels_decide_and_a_note_says_so(ro
     assert read_scannet_scene(folder, categories=("mug",))["semantic"].max() == 0
 
 
-def test_submission_round_trip_and_stale_masks_removed(tmp_path):
+def test_submission_round_trip_and_stale_masks_removed(tmp_path, monkeypatch):
     rng = np.random.default_rng(0)
     masks = rng.random((3, 50)) < 0.5
     summary = write_submission(tmp_path, "scene0002_00", masks, [0.9, 0.51234, 0.1], ["chair", "mug", "chair"])
@@ -133,6 +133,24 @@ def test_submission_round_trip_and_stale_masks_removed(tmp_path):
         read_submission(summary, 49)
     with pytest.raises(ValueError, match="no label id for sphere"):
         write_submission(tmp_path, "scene0002_00", masks[:1], [0.7], ["sphere"])
+    # a write that fails half-way leaves no summary naming a mix of old and new masks
+    with pytest.raises(ValueError, match="`masks` \\(K, N\\), `scores`"):
+        write_submission(tmp_path, "scene0002_00", masks[:2], [0.7], ["chair"])
+    assert summary.is_file()  # refused before anything was touched
+    import efem_np.io as io_module
+
+    real, calls = io_module.atomic_write, []
+
+    def failing_atomic_write(path, mode="wb"):
+        calls.append(path)
+        if len(calls) == 2:
+            raise OSError("disk full")
+        return real(path, mode)
+
+    monkeypatch.setattr(io_module, "atomic_write", failing_atomic_write)
+    with pytest.raises(OSError, match="disk full"):
+        write_submission(tmp_path, "scene0002_00", masks, [0.9, 0.5, 0.1], ["chair"] * 3)
+    assert not summary.exists()
 
 
 def test_eval_of_the_scannet_layout_against_scannet_ground_truth_by_hand(room, capsys):
