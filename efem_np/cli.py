@@ -697,7 +697,7 @@ def _cmd_baseline(args) -> int:
 def _add_bench(subparsers) -> None:
     p = subparsers.add_parser(
         "bench", help="run the benchmark suite (EFEM and DBSCAN) and write a markdown table",
-        description="Run a fixed benchmark suite: mug z/so3/pile/tree/box/shelf, chair z/so3/pile and kitchen "
+        description="Run a fixed benchmark suite: mug z/so3/pile/tree/box/shelf, chair z/so3/pile/room and kitchen "
                     "pile, from generated shapes with held-out seeds and from real meshes (--meshes), plus "
                     "development scenes (--dev-scenes); both default to the folders meshes/ and scenes/ of "
                     "$EFEM_NP_DATA when that is set. Scores EFEM "

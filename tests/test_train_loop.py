@@ -25,7 +25,7 @@ from efem_np.train.augment import AugmentConfig, _ball_removal, make_sample, ran
 from efem_np.train.export import export_numpy  # noqa: E402
 from efem_np.train.loop import (TrainConfig, _batch, _ShapeStream, export_checkpoint, load_checkpoint,  # noqa: E402
                                 network_for, train)
-from efem_np.train.model import ShapePriorNet, sdf_loss_terms  # noqa: E402
+from efem_np.train.model import InnerDecoder, ShapePriorNet, sdf_loss_terms  # noqa: E402
 
 TINY = NetworkConfig(feat_dims=(8, 8, 16, 16, 32, 32, 64), down_sample_factors=(2, 2, 2), num_knn=8, c_dim=32,
                      center_hidden=16, decoder_hidden=32, decoder_blocks=2, n_points=256)
@@ -792,7 +792,7 @@ def test_convergence_variants_are_valid_recipes_that_differ_only_in_their_lever(
         changed = {k for k in cfg if cfg[k] != base[k]}
         if name == "wall-band":
             assert changed == {"augment"} and cfg["augment"]["near_band"] == 0.02
-        elif name == "pe":
+        elif name in ("pe", "gain"):
             assert changed == set()  # a network change, which run_prior makes in torch
         else:
             assert changed == set(bc.VARIANTS[name]), (name, changed)
@@ -816,3 +816,33 @@ def test_latent_table_and_positional_encoding_keep_the_encoders_symmetries():
         a = dec(z_so3, z_inv, q)
         b = dec(z_so3 @ r.T, z_inv, q @ r.T)  # a rotation of both the codes and the queries
     torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_input_gain_is_the_normalised_function_at_init_and_folds_into_fc_in():
+    """The gain lever starts from the same function as the cpu recipe's weight scaling, and a
+    trained GainDecoder is an InnerDecoder with ``fc_in.weight * gain`` (what export would store)."""
+    bc = _bench_convergence()
+    from efem_np.train.loop import _scale_decoder_inputs
+
+    torch.manual_seed(0)
+    cfg = TINY.replace(c_dim=8)
+    z_so3, z_inv = bc.LatentTable(4, 8)(torch.arange(4))
+    q = torch.rand(4, 40, 3) - 0.5
+    gain = bc.GainDecoder(cfg)
+    torch.nn.init.normal_(gain.block0.fc_1.weight)
+    scaled = InnerDecoder(cfg)
+    scaled.load_state_dict({k: v for k, v in gain.state_dict().items() if k != "gain"})
+    w0 = gain.fc_in.weight.detach().clone()
+    with torch.no_grad():
+        gain.set_gains(z_so3, z_inv, q)
+        _scale_decoder_inputs(scaled, z_so3, z_inv, q)
+        torch.testing.assert_close(gain(z_so3, z_inv, q), scaled(z_so3, z_inv, q), rtol=1e-5, atol=1e-6)
+        # the gains leave the weights at their default size; the weight scaling grows them many times
+        torch.testing.assert_close(gain.fc_in.weight, w0)
+        assert scaled.fc_in.weight.abs().max() > 5 * w0.abs().max()
+        gain.fc_in.weight.add_(0.1 * torch.randn_like(gain.fc_in.weight))  # as after training
+        folded = InnerDecoder(cfg)
+        state = {k: v for k, v in gain.state_dict().items() if k != "gain"}
+        state["fc_in.weight"] = gain.fc_in.weight * gain.gain
+        folded.load_state_dict(state)
+        torch.testing.assert_close(gain(z_so3, z_inv, q), folded(z_so3, z_inv, q), rtol=1e-5, atol=1e-6)

@@ -58,6 +58,7 @@ VARIANTS = {
     "lr1e-3": {"lr": 1e-3},
     "no-augment": {"clean_iterations": "all"},
     "pe": {"pe_freqs": 6},
+    "gain": {"input_gain": True},
 }
 
 
@@ -71,6 +72,7 @@ def variant_config(name: str, iterations: int, *, category: str = "mug", width_s
         fields["clean_iterations"] = iterations
     fields = {"lr": lr, **fields}
     fields.pop("pe_freqs", None)  # a network change, made by `run_prior` (the NumPy network has no PE yet)
+    fields.pop("input_gain", None)  # likewise (it would fold into fc_in at export)
     if "near_band" in fields:
         network = network_for(category, width_scale)
         fields["augment"] = AugmentConfig.for_category(category, n_points=network.n_points,
@@ -96,15 +98,20 @@ def run_prior(args) -> None:
         import efem_np.train.loop as loop
 
         n_freq = VARIANTS[name].get("pe_freqs", 0)
-        original = loop.ShapePriorNet
+        original, original_scaling = loop.ShapePriorNet, loop._scale_decoder_inputs
         if n_freq:
             # measured in torch only: the weight format and the NumPy decoder have no PE yet
             loop.ShapePriorNet = _with_pe_decoder(original, n_freq)
+        if VARIANTS[name].get("input_gain"):
+            if not cfg.normalize_decoder_inputs:
+                raise SystemExit("bench_convergence: the gain variant replaces the input normalisation; leave it on")
+            loop.ShapePriorNet = _with_decoder(original, GainDecoder)
+            loop._scale_decoder_inputs = lambda dec, z_so3, z_inv, q: dec.set_gains(z_so3, z_inv, q)
         try:
             result = train(args.cache, args.val_cache, out, cfg, threads=args.threads, export=False,
                            progress=not args.quiet)
         finally:
-            loop.ShapePriorNet = original
+            loop.ShapePriorNet, loop._scale_decoder_inputs = original, original_scaling
         print(f"{tag}: {result.iterations} iterations, best IoU {result.best_iou:.3f} at {result.best_iteration}, "
               f"{result.wall_time_s / 60:.1f} min")
 
@@ -162,6 +169,47 @@ class PEDecoder(InnerDecoder):
         return self.fc_out(torch.relu(h)).squeeze(-1)
 
 
+class GainDecoder(InnerDecoder):
+    """`InnerDecoder` whose first layer sees its three input groups multiplied by fixed gains
+    (``fc_in.weight * gain`` column-wise), to measure the lever: the gains bring each group to RMS 1
+    at initialisation while the weights keep their default size, so Adam's steps are as large
+    relative to them as anywhere else. (`_scale_decoder_inputs` gives the same function at
+    initialisation by scaling the weights up instead.) The gains fold into ``fc_in`` at export."""
+
+    def __init__(self, cfg):
+        super().__init__(cfg)
+        self.register_buffer("gain", torch.ones(2 * cfg.c_dim + 1))
+
+    def set_gains(self, z_so3, z_inv, q):
+        c = z_so3.shape[1]
+        rms = {"inner": torch.einsum("bcx,bmx->bmc", z_so3, q), "length": torch.linalg.vector_norm(q, dim=-1),
+               "z_inv": z_inv}
+        rms = {k: float(v.square().mean().sqrt()) for k, v in rms.items()}
+        self.gain[:c], self.gain[c], self.gain[c + 1:] = 1 / rms["inner"], 1 / rms["length"], 1 / rms["z_inv"]
+        return rms
+
+    def forward(self, z_so3, z_inv, q):
+        c = z_so3.shape[1]
+        w = self.fc_in.weight * self.gain
+        a = torch.matmul(z_so3.transpose(1, 2), w[:, :c].t())
+        bias = torch.addmm(self.fc_in.bias, z_inv, w[:, c + 1:].t())
+        h = torch.baddbmm(bias[:, None, :], q, a) + torch.linalg.vector_norm(q, dim=-1, keepdim=True) * w[:, c]
+        for b in range(self.n_blocks):
+            h = getattr(self, f"block{b}")(h)
+        return self.fc_out(torch.relu(h)).squeeze(-1)
+
+
+def _with_decoder(network_class, decoder_class):
+    """`network_class` (ShapePriorNet) with a decoder of `decoder_class`."""
+
+    class PriorNet(network_class):
+        def __init__(self, net_cfg):
+            super().__init__(net_cfg)
+            self.decoder = decoder_class(net_cfg)
+
+    return PriorNet
+
+
 def _with_pe_decoder(network_class, n_freq: int):
     """`network_class` (ShapePriorNet) with a `PEDecoder`, calibrated on its first call."""
 
@@ -178,7 +226,9 @@ class _Fit:
 
     def __init__(self, shapes, args, net):
         self.shapes, self.args = shapes, args
-        self.dec = PEDecoder(net, args.pe) if args.pe else InnerDecoder(net)
+        if args.gain and args.pe:
+            raise SystemExit("bench_convergence: --gain and --pe are separate levers; give one")
+        self.dec = PEDecoder(net, args.pe) if args.pe else GainDecoder(net) if args.gain else InnerDecoder(net)
         self.table = LatentTable(len(shapes), net.c_dim, args.latent_init)
         self.rng = np.random.default_rng(args.seed)
         self.uni = [np.asarray(s["uniform"], dtype=np.float32) for s in shapes]
@@ -198,6 +248,9 @@ class _Fit:
                 self.dec.inner_rms.fill_(float(torch.einsum("bcx,bmx->bmc", z_so3, q0).square().mean().sqrt()))
         if args.normalize_inputs:
             _scale_decoder_inputs(self.dec, z_so3, z_inv, q0)
+        if args.gain:
+            with torch.no_grad():
+                self.dec.set_gains(z_so3, z_inv, q0)
 
     def _queries(self, ids):
         a, rng, n = self.args, self.rng, self.args.queries // 2
@@ -245,7 +298,8 @@ def run_decoder(args) -> None:
         if step < args.steps:
             fit.step()
     tag = args.tag or (f"k{len(shapes)}-{'free' if args.latent_lr > 0 else 'fixed'}-lr{args.lr:g}-zlr{args.latent_lr:g}"
-                       f"{'-norm' if args.normalize_inputs else ''}{f'-pe{args.pe}' if args.pe else ''}")
+                       f"{'-norm' if args.normalize_inputs else ''}{f'-pe{args.pe}' if args.pe else ''}"
+                       f"{'-gain' if args.gain else ''}")
     out = Path(args.out) / "decoder" / tag
     out.mkdir(parents=True, exist_ok=True)
     record = {k: v for k, v in vars(args).items() if k != "func"}
@@ -274,14 +328,16 @@ def run_twostage(args) -> None:
     val = _val_inputs(load_shapes(open_cache(args.val_cache), what="validation cache"),
                       variant_config("base", args.iterations))
     fit = torch.load(Path(args.fit) / "fit.pt", weights_only=True)
+    n_freq = json.loads((Path(args.fit) / "curve.json").read_text())["args"].get("pe", 0)
     cfg = variant_config("base", args.iterations, batch=args.batch, lr=args.lr)
     torch.manual_seed(cfg.seed)
-    model = ShapePriorNet(cfg.network)
+    model = (_with_pe_decoder(ShapePriorNet, n_freq) if n_freq else ShapePriorNet)(cfg.network)
     _zero_center_head(model)
     stream = _ShapeStream(len(shapes), cfg.batch_size, cfg.seed)
     surfaces = [s["surface"] for s in shapes]
     model = _calibrate_scale(model, _batch(shapes, surfaces, stream, cfg, 0), 1.0)
     model.decoder.load_state_dict(fit["decoder"])
+    model.decoder._calibrate = False  # the fit's inner-product RMS came with its state
     if fit["table"]["z"].shape[0] != len(shapes):
         raise SystemExit(f"bench_convergence: the fit holds {fit['table']['z'].shape[0]} latents for {len(shapes)} "
                          f"training shapes; fit the whole cache")
@@ -375,7 +431,7 @@ def table(args) -> None:
         for path in curves:
             rec = json.loads(path.read_text())
             a, last = rec["args"], rec["curve"][-1]
-            inputs = "RMS-normalised" if a.get("normalize_inputs") else "raw"
+            inputs = "RMS-normalised" if a.get("normalize_inputs") else "gain to RMS 1" if a.get("gain") else "raw"
             if a.get("pe"):
                 inputs += f" + PE {a['pe']}"
             print(f"| {path.parent.name} | {a['shapes']} | {'free' if a['latent_lr'] > 0 else 'fixed'} | {a['lr']:g} | "
@@ -416,6 +472,8 @@ def main(argv=None) -> None:
     d.add_argument("--lr", type=float, default=1e-3)
     d.add_argument("--latent-lr", type=float, default=0.0, help="0: the latents stay fixed (random)")
     d.add_argument("--latent-init", type=float, default=1.0, help="std of the raw latent parameters")
+    d.add_argument("--gain", action="store_true",
+                   help="fixed gains that bring each input group to RMS 1, the weights left at their default size")
     d.add_argument("--normalize-inputs", action="store_true",
                    help="divide fc_in's input groups by their initial RMS, as the cpu recipe does")
     d.add_argument("--pe", type=int, default=0, metavar="K",
