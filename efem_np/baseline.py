@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from ._validate import as_points, check_scalar
+from .geometry import find_planes
 
 __all__ = ["DBSCANConfig", "dbscan_segment", "write_baseline_result"]
 
@@ -76,26 +77,6 @@ class DBSCANConfig:
         return replace(base, **overrides)
 
 
-def _refit_plane(points: np.ndarray, inliers: np.ndarray, distance: float, rounds: int = 3) -> np.ndarray:
-    """Least-squares plane through RANSAC's inliers, and the points within `distance` of it.
-
-    Open3D runs its RANSAC iterations on several threads drawing from one random stream, so even
-    seeded, the best plane can change with thread timing; refitting to the inliers lands on the
-    same plane from any of those nearly equal hypotheses, which makes the baseline repeatable.
-    """
-    for _ in range(rounds):
-        if len(inliers) < 3:
-            break
-        q = points[inliers]
-        c = q.mean(axis=0)
-        normal = np.linalg.svd(q - c, full_matrices=False)[2][-1]
-        new = np.flatnonzero(np.abs((points - c) @ normal) <= distance)
-        if np.array_equal(new, inliers):
-            break
-        inliers = new
-    return inliers
-
-
 def dbscan_segment(points, *, category: str = "object", config: DBSCANConfig | None = None) -> dict:
     """Segment a scene with plane removal + DBSCAN + a size filter.
 
@@ -125,19 +106,9 @@ def dbscan_segment(points, *, category: str = "object", config: DBSCANConfig | N
         check_scalar(getattr(cfg, name), f"config.{name}", low=0, low_inclusive=False)
     pts = as_points(points, "points", dtype=np.float64)
     n = len(pts)
-    o3d.utility.random.seed(int(cfg.seed))
-    keep = np.ones(n, bool)
-    for p in range(int(cfg.max_planes)):
-        idx = np.flatnonzero(keep)
-        if len(idx) < max(cfg.ransac_n, 3):
-            break
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[idx]))
-        _, inliers = pcd.segment_plane(distance_threshold=float(cfg.plane_distance), ransac_n=int(cfg.ransac_n),
-                                       num_iterations=int(cfg.iterations))
-        inliers = _refit_plane(pts[idx], np.asarray(inliers, np.int64), float(cfg.plane_distance))
-        if p > 0 and len(inliers) < cfg.min_plane_fraction * n:
-            break
-        keep[idx[inliers]] = False
+    keep = ~find_planes(pts, max_planes=int(cfg.max_planes), distance=float(cfg.plane_distance),
+                        min_fraction=float(cfg.min_plane_fraction), always_first=True, ransac_n=int(cfg.ransac_n),
+                        iterations=int(cfg.iterations), seed=int(cfg.seed))
     idx = np.flatnonzero(keep)
     labels = np.full(n, -1, np.int32)
     masks, sizes, boxes = [], [], []

@@ -62,6 +62,49 @@ def test_init_pool_crops_around_available_anchors():
         assert min(np.linalg.norm(row - a, axis=1).max() for a in row) < 0.2
 
 
+def test_init_pool_anchors_only_where_asked_but_crops_from_all_available_points():
+    rng = np.random.default_rng(2)
+    pts = rng.uniform(0, 1, (4000, 3)).astype(np.float32)
+    scene = Scene(pts, np.tile([0, 0, 1.0], (4000, 1)))
+    available = pts[:, 0] < 0.5
+    off_plane = pts[:, 0] > 0.4   # anchors only in 0.4 < x < 0.5
+    pool = init_pool(scene, available, 30, 0.15, "sphere", np.random.default_rng(0), 0, 0, anchors_from=off_plane)
+    assert len(pool) == 30 and np.all(available[pool.support.index])
+    for k in range(30):
+        row = pts[pool.support.row(k)]
+        assert row[:, 0].max() > 0.4  # the anchor is in the strip
+        assert row[:, 0].min() < 0.4  # and the crop reaches points outside it
+    # no available point left to anchor on: anchors fall back to all available points
+    none = init_pool(scene, available, 5, 0.15, "sphere", np.random.default_rng(0), 0, 0,
+                     anchors_from=np.zeros(4000, bool))
+    assert len(none) == 5
+
+
+def test_find_planes_marks_floor_and_walls_not_objects():
+    from efem_np.geometry import find_planes
+
+    rng = np.random.default_rng(3)
+    floor = np.c_[rng.uniform(0, 4, (6000, 2)), rng.normal(0, 0.003, 6000)]
+    wall = np.c_[rng.normal(0, 0.003, 3000), rng.uniform(0, 4, 3000), rng.uniform(0, 2, 3000)]
+    d = rng.normal(size=(800, 3))
+    ball = 0.3 * d / np.linalg.norm(d, axis=1, keepdims=True) + [2, 2, 0.5]
+    pts = np.concatenate([floor, wall, ball])
+    on = find_planes(pts, max_planes=6, distance=0.02, min_fraction=0.05)
+    assert on[:9000].mean() > 0.99 and on[9000:].mean() < 0.1
+    # a plane under min_fraction ends the search, unless it is the first and always_first is set
+    assert not find_planes(ball, max_planes=2, distance=0.02, min_fraction=0.5).any()
+    assert find_planes(ball, max_planes=2, distance=0.02, min_fraction=0.5, always_first=True).any()
+
+
+def test_anchor_plane_settings_are_checked_and_scale_with_the_scene():
+    cfg = SolverConfig(anchor_planes=4, anchor_plane_distance=0.02)
+    assert cfg.scaled(1000.0).anchor_plane_distance == pytest.approx(20.0)
+    with pytest.raises(ValueError, match="`anchor_planes`: expected an int >= 0"):
+        SolverConfig(anchor_planes=-1)
+    with pytest.raises(ValueError, match="`anchor_plane_distance`: expected a length > 0"):
+        SolverConfig(anchor_plane_distance=0.0)
+
+
 # -- M-step ----------------------------------------------------------------------------------------
 
 def test_multinomial_rows_follows_the_weights():

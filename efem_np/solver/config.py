@@ -52,6 +52,14 @@ class SolverConfig:
         Radius of the initial crops (m).
     init_crop : {'sphere', 'cylinder'}
         Ball crops, or vertical cylinders (distance measured perpendicular to the up axis).
+    anchor_planes : int
+        Draw the initial proposals' centres only from points off the scene's up to this many
+        dominant planes (`efem_np.geometry.find_planes`: floor, table, walls, each holding at
+        least `anchor_plane_fraction` of the points, a point within `anchor_plane_distance` (m)
+        of one being on it). The planes' points stay in the scene for everything else. 0 (the
+        authors' method): centres drawn from all points, so in a room, where walls and floor are
+        most of the scan, most proposals start on them and few on the objects.
+    anchor_plane_distance, anchor_plane_fraction : float
     error_radius : float
         Radius of each proposal's E-step neighbourhood around its centre (m).
     background_omega, joint_omega : float
@@ -120,6 +128,9 @@ class SolverConfig:
     init_count: tuple = (400,)
     init_radius: float = 0.07
     init_crop: str = "sphere"
+    anchor_planes: int = 0
+    anchor_plane_distance: float = 0.02
+    anchor_plane_fraction: float = 0.05
     error_radius: float = 0.11
     background_omega: float = 1e-4
     joint_omega: float = 1e-4
@@ -173,7 +184,8 @@ class SolverConfig:
         def bad(key, msg):
             raise ValueError(f"invalid solver setting `{key}`: {msg}")
 
-        for key in ("phase1_steps", "phase2_steps", "schedule_end_step", "icp_iterations", "coarse_steps"):
+        for key in ("phase1_steps", "phase2_steps", "schedule_end_step", "icp_iterations", "coarse_steps",
+                    "anchor_planes"):
             if not isinstance(getattr(self, key), int) or getattr(self, key) < 0:
                 bad(key, f"expected an int >= 0, got {getattr(self, key)!r}")
         for key in ("episodes", "min_proposal_size", "n_store", "mesh_resolution", "mesh_coarse"):
@@ -197,7 +209,7 @@ class SolverConfig:
             v = getattr(self, f.name)
             if f.type == "float" and (isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0):
                 bad(f.name, f"expected a number >= 0, got {v!r}")
-        for key in ("init_radius", "error_radius"):
+        for key in ("init_radius", "error_radius", "anchor_plane_distance"):
             if not getattr(self, key) > 0:
                 bad(key, f"expected a length > 0 (m), got {getattr(self, key)!r}")
         if isinstance(self.coarse_fraction, bool) or not isinstance(self.coarse_fraction, (int, float)) \
@@ -236,6 +248,7 @@ class SolverConfig:
         if not f > 0:
             raise ValueError(f"The parameter `factor` must be > 0; got {factor!r}")
         return dataclasses.replace(self, init_radius=self.init_radius * f, error_radius=self.error_radius * f,
+                                   anchor_plane_distance=self.anchor_plane_distance * f,
                                    scale_radial=tuple(v * f for v in self.scale_radial),
                                    scale_height=tuple(v * f for v in self.scale_height))
 

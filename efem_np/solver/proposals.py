@@ -235,7 +235,7 @@ class Pool:
 
 
 def init_pool(scene: Scene, available: np.ndarray, count: int, radius: float, crop: str, rng,
-              prior_index: int, first_id: int) -> Pool:
+              prior_index: int, first_id: int, anchors_from: np.ndarray | None = None) -> Pool:
     """`count` initial proposals (reference §3.4).
 
     Parameters
@@ -250,8 +250,13 @@ def init_pool(scene: Scene, available: np.ndarray, count: int, radius: float, cr
     rng : np.random.Generator
     prior_index, first_id : int
         The pool's prior and the id of its first proposal.
+    anchors_from : (N,) bool, optional
+        Draw the anchors only from these of the available points (``anchor_planes``), or from all
+        available points where none of them is left.
     """
     candidates = np.flatnonzero(available)
+    if anchors_from is not None and np.any(available & anchors_from):
+        candidates = np.flatnonzero(available & anchors_from)
     if count < 1 or len(candidates) == 0:
         count = 0
     anchors = candidates[rng.integers(0, len(candidates), count)] if count else np.zeros(0, np.int64)

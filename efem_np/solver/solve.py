@@ -100,6 +100,16 @@ class _Timer:
             self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
 
 
+def _off_planes(points, cfg: SolverConfig):
+    """The points that may anchor initial proposals under `cfg` (None: all of them)."""
+    if cfg.anchor_planes == 0:
+        return None
+    from ..geometry import find_planes
+
+    return ~find_planes(points, max_planes=cfg.anchor_planes, distance=cfg.anchor_plane_distance,
+                        min_fraction=cfg.anchor_plane_fraction)
+
+
 def _empty_pool(prior_index: int) -> Pool:
     return Pool(prior_index=prior_index, ids=np.zeros(0, np.int64),
                 support=Ragged(np.zeros(1, np.int64), np.zeros(0, np.int64)), weight=np.zeros(0))
@@ -183,6 +193,12 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
     assigned = np.zeros(n, dtype=bool)
     next_id = 0
     bar = tqdm(total=joint.episodes * (p1 + p2), desc="EFEM", unit="step", disable=not progress, leave=False)
+    planes: dict = {}  # priors with the same plane settings share one search
+    for c in configs:
+        key = (c.anchor_planes, c.anchor_plane_distance, c.anchor_plane_fraction)
+        if key not in planes:
+            planes[key] = _off_planes(scene.points, c)
+    anchors_from = [planes[(c.anchor_planes, c.anchor_plane_distance, c.anchor_plane_fraction)] for c in configs]
     try:
         for episode in range(joint.episodes):
             unavailable = assigned.copy()
@@ -191,7 +207,8 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
             with timer("init"):
                 for i, cfg in enumerate(configs):
                     count = cfg.init_count_for(episode) if available.sum() > cfg.min_proposal_size else 0
-                    pools.append(init_pool(scene, available, count, cfg.init_radius, cfg.init_crop, rng, i, next_id))
+                    pools.append(init_pool(scene, available, count, cfg.init_radius, cfg.init_crop, rng, i, next_id,
+                                           anchors_from=anchors_from[i]))
                     next_id += count
             log.debug("episode %d: %s initial proposals", episode, [len(p) for p in pools])
             notify("init", episode=episode, step=None, pools=list(pools))
