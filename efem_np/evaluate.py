@@ -9,7 +9,13 @@
   strictly greater than the threshold. The first match is a true positive with that prediction's
   confidence; a further match of the same instance is a false positive with the lower of the two
   confidences (the instance keeps the higher). Every prediction that matches nothing is a false
-  positive (no void discount: the authors run the script without ``--scannet_flag``).
+  positive (no void discount: the authors run the script without ``--scannet_flag``), except on
+  ScanNet ground truth: a scene that carries ``void`` (per point: no object of the benchmark's
+  instance classes there, as `efem_np.scannet.read_scannet_scene` marks walls, floors and
+  unannotated points) is scored as ScanNet's own script and the authors' ScanNet evaluation
+  (``--scannet_flag``) score it. An unmatched prediction is then no false positive when more
+  than the IoU threshold of its points lie on void or on ground-truth objects of its class too
+  small to count.
 - AP is ScanNet's precision-recall area: precision and recall at each distinct confidence, the
   point (recall 0, precision 1) appended, and ``sum(p_i * (r_{i-1} - r_{i+1}) / 2)``.
 - Per class, the matches of all scenes are pooled; the class APs are averaged with `nanmean` (a
@@ -145,6 +151,7 @@ def _check_pair(gt: dict, pred: dict, where: str):
 def _match_scene(gt: dict, masks, scores, cats, class_agnostic: bool, min_region_size: int):
     """Per class: the GT instances and the predictions with their intersections, ScanNet's association."""
     instance = np.asarray(gt["instance"])
+    void = np.asarray(gt["void"], bool) if gt.get("void") is not None else None
     gts = _scene_instances(gt, class_agnostic)
     k_max = int(instance.max()) + 1 if len(instance) and instance.max() >= 0 else 0
     per_class = {}
@@ -156,7 +163,8 @@ def _match_scene(gt: dict, masks, scores, cats, class_agnostic: bool, min_region
         if size < min_region_size:
             continue
         inter = np.bincount(instance[masks[k]] + 1, minlength=k_max + 1)[1:]
-        per_class[name]["pred"].append((k, size, float(scores[k]), inter))
+        on_void = int(np.count_nonzero(void[masks[k]])) if void is not None else None
+        per_class[name]["pred"].append((k, size, float(scores[k]), inter, on_void))
     return per_class
 
 
@@ -178,7 +186,7 @@ def _class_ap(scenes, th: float, min_region_size: int, curve: bool = False):
         cur_match = [False] * len(gts)
         for g, (gi, gn) in enumerate(gts):
             found = False
-            for k, pn, conf, inter in preds:
+            for k, pn, conf, inter, _ in preds:
                 if k in used or inter[gi] == 0:
                     continue
                 iou = inter[gi] / (gn + pn - inter[gi])
@@ -200,11 +208,17 @@ def _class_ap(scenes, th: float, min_region_size: int, curve: bool = False):
         y_true += [t for t, m in zip(cur_true, cur_match) if m]
         y_score += [s for s, m in zip(cur_score, cur_match) if m]
         sizes = {i: n for i, n in entry["gt"]}  # small instances included: they excuse their matches
-        for k, pn, conf, inter in preds:
+        for k, pn, conf, inter, on_void in preds:
             hit = any(inter[gi] / (sizes[gi] + pn - inter[gi]) > th for gi in sizes if inter[gi] > 0)
-            if not hit:
-                y_true.append(0.0)
-                y_score.append(conf)
+            if hit:
+                continue
+            if on_void is not None:
+                # ScanNet's discount: what lies on void or on too-small objects of the class is ignored
+                ignored = on_void + sum(int(inter[gi]) for gi, n in sizes.items() if n < min_region_size)
+                if ignored / pn > th:
+                    continue
+            y_true.append(0.0)
+            y_score.append(conf)
     if has_gt and has_pred:
         ap = average_precision(y_true, y_score, hard_fn)
     else:

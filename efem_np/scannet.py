@@ -55,6 +55,13 @@ RAW_LABELS = {
 """Free-text labels per category, used where no label table is at hand (an approximation of the table:
 `read_scannet_scene` says so in its ``notes``) and for the categories NYU40 does not have."""
 
+INSTANCE_NYU40_IDS = (3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 14, 16, 24, 28, 33, 34, 36, 39)
+"""The NYU40 ids of the ScanNet instance benchmark's 18 classes (cabinet ... otherfurniture). A point
+on none of them (wall, floor, ceiling, other props, unannotated) is void in ScanNet's evaluation."""
+
+VOID_RAW_LABELS = ("wall", "floor", "ceiling")
+"""Free-text labels taken as void where no label table is at hand (with it, `INSTANCE_NYU40_IDS` decides)."""
+
 LABEL_IDS = {"chair": 5, "bottle": 101, "bowl": 102, "can": 103, "mug": 104}
 """Label id of each category in the submission layout: NYU40 (chair), else this package's own."""
 
@@ -177,7 +184,10 @@ def read_scannet_scene(path, categories=("chair",), label_table=None) -> dict:
         ``points`` (N, 3) float32, ``normals`` (N, 3) float32 (of the mesh), ``colors`` (N, 3)
         uint8, ``instance`` (N,) int32 (the object's index in ``segGroups``, −1 unannotated),
         ``semantic`` (N,) int32, ``categories``, ``setup`` ``"scannet"``, ``seed`` −1,
-        ``scene_id``, ``object_labels`` (the free-text label of each instance) and ``notes``.
+        ``scene_id``, ``object_labels`` (the free-text label of each instance), ``void`` (N,)
+        bool (unannotated, or an object of no class of the instance benchmark: with the label
+        table, an NYU40 id outside `INSTANCE_NYU40_IDS`; without it, the labels of
+        `VOID_RAW_LABELS`), which `efem_np.evaluate` uses as ScanNet's script does, and ``notes``.
     """
     files = scannet_files(path)
     for key, what in (("segs", "segments file"), ("aggregation", "aggregation file")):
@@ -191,11 +201,12 @@ def read_scannet_scene(path, categories=("chair",), label_table=None) -> dict:
         found = find_label_table(files["scan"])
         if found is not None:
             label_table = found
-        elif any(c in NYU40_IDS for c in categories):
-            notes.append(f"no {LABEL_TABLE_NAME} beside {files['scan'].name} or above it: objects matched by "
-                         f"their free-text labels ({', '.join(c for c in categories if c in NYU40_IDS)}: "
-                         f"{', '.join(repr(r) for c in categories for r in RAW_LABELS.get(c, ()))} and "
-                         f"'... chair'), not by NYU40 ids")
+        else:
+            said = [repr(r) for c in categories for r in RAW_LABELS.get(c, (c,))]
+            said += ["any label ending in 'chair'"] if "chair" in categories else []
+            notes.append(f"no {LABEL_TABLE_NAME} beside {files['scan'].name} or above it: objects matched to "
+                         f"{', '.join(categories)} by their free-text labels ({', '.join(said)}), and the labels "
+                         f"{', '.join(repr(v) for v in VOID_RAW_LABELS)} taken as void, instead of by NYU40 ids")
     table = read_label_table(label_table) if isinstance(label_table, (str, os.PathLike)) else label_table
     points, normals, colors = read_scan(files["scan"])
     seg_ids = np.asarray(_read_json(files["segs"], "segments file", "segIndices"))
@@ -212,6 +223,7 @@ def read_scannet_scene(path, categories=("chair",), label_table=None) -> dict:
     bounds = dict(zip(uniq.tolist(), zip(starts.tolist(), np.append(starts[1:], len(order)).tolist())))
     instance = np.full(len(points), -1, np.int32)
     semantic = np.zeros(len(points), np.int32)
+    void_object = []
     labels = []
     for k, group in enumerate(groups):
         if not isinstance(group, dict) or "segments" not in group or "label" not in group:
@@ -222,10 +234,15 @@ def read_scannet_scene(path, categories=("chair",), label_table=None) -> dict:
         # a vertex in two groups goes to the later one, as ScanNet's own export does
         instance[verts] = k
         semantic[verts] = _category_of(str(group["label"]), categories, table)
+        label = str(group["label"]).strip().lower()
+        void_object.append(table.get(label) not in INSTANCE_NYU40_IDS if table is not None else label in VOID_RAW_LABELS)
         labels.append(str(group["label"]))
+    void = np.ones(len(points), bool)
+    annotated = instance >= 0
+    void[annotated] = np.asarray(void_object, bool)[instance[annotated]]
     return {"points": points, "normals": normals, "colors": colors, "instance": instance, "semantic": semantic,
             "categories": categories, "setup": "scannet", "seed": -1, "scene_id": files["scene_id"],
-            "object_labels": labels, "notes": notes}
+            "object_labels": labels, "void": void, "notes": notes}
 
 
 def read_scan(path):

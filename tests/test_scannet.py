@@ -14,7 +14,7 @@ import trimesh
 import efem_np
 import efem_np.scannet
 from efem_np.cli import main
-from efem_np.evaluate import evaluate_files
+from efem_np.evaluate import evaluate, evaluate_files
 from efem_np.scannet import LABEL_IDS, read_scannet_scene, read_submission, write_submission
 from efem_np.solver.config import load_preset
 from solver_helpers import make_sphere_prior
@@ -110,6 +110,7 @@ def test_without_a_label_table_the_free_text_labels_decide_and_a_note_says_so(ro
     inst, sem = scene["instance"], scene["semantic"]
     assert [int(sem[inst == k][0]) for k in range(5)] == [0, 1, 1, 0, 0]
     assert len(scene["notes"]) == 1 and "scannetv2-labels.combined.tsv" in scene["notes"][0]
+    assert scene["void"].sum() == 460  # 'floor' and the unannotated vertices
     # categories outside NYU40 go by their labels with or without a table
     assert read_scannet_scene(folder, categories=("mug",))["semantic"].max() == 0
 
@@ -155,34 +156,47 @@ def test_submission_round_trip_and_stale_masks_removed(tmp_path, monkeypatch):
 
 def test_eval_of_the_scannet_layout_against_scannet_ground_truth_by_hand(room, capsys):
     """Chairs A (150) and B (130), and the stool (120, a chair by the table). Predictions, by confidence:
-    the floor's second half (200 vertices, no chair: a false positive) 0.95, chair A exactly 0.9, chair B
-    with 70 floor vertices (IoU 130/200 = 0.65) 0.8. The stool is found by none.
+    the floor's second half (200 vertices, no chair) 0.95, chair A exactly 0.9, chair B with 70 floor
+    vertices (IoU 130/200 = 0.65) 0.8. The stool is found by none.
 
-    At IoU thresholds 0.50, 0.55, 0.60 chair B is a true positive. From the lowest confidence up, the
-    (precision, recall) points are (2/3, 2/3), (1/2, 1/3), (0, 0), then ScanNet's (1, 0). Recall padded:
-    2/3, 2/3, 1/3, 0, 0, 0; AP = 2/3 · (2/3 − 1/3)/2 + 1/2 · (2/3 − 0)/2 = 1/9 + 1/6 = 5/18.
-    From 0.65 on (IoU 0.65 is not > 0.65) it is a false positive: points (1/3, 1/3), (1/2, 1/3), (0, 0),
-    (1, 0); AP = 1/3 · 0 + 1/2 · (1/3)/2 + 0 = 1/12. AP = (3 · 5/18 + 6 · 1/12) / 9 = (5/6 + 1/2) / 9 = 4/27.
+    Without ScanNet's void discount (this package's scenes): at IoU thresholds 0.50, 0.55, 0.60
+    chair B is a true positive. From the lowest confidence up, the (precision, recall) points are
+    (2/3, 2/3), (1/2, 1/3), (0, 0), then ScanNet's (1, 0). Recall padded: 2/3, 2/3, 1/3, 0, 0, 0;
+    AP = 2/3 · (2/3 − 1/3)/2 + 1/2 · (2/3 − 0)/2 = 1/9 + 1/6 = 5/18. From 0.65 on (IoU 0.65 is not
+    > 0.65) it is a false positive: points (1/3, 1/3), (1/2, 1/3), (0, 0), (1, 0); AP = 1/2 · (1/3)/2
+    = 1/12. AP = (3 · 5/18 + 6 · 1/12) / 9 = 4/27.
+
+    With it (ScanNet ground truth: the floor is NYU40 2, no instance class, so void): the floor
+    prediction lies all on void and is no false positive at any threshold. Chair B's prediction,
+    unmatched from 0.65 on, has 70/200 = 0.35 of its points on void, under every such threshold, so
+    it still counts. At 0.50-0.60: points (1, 2/3), (1, 1/3), (1, 0); AP = (2/3 − 1/3)/2 + (2/3)/2 +
+    (1/3)/2 = 2/3. From 0.65: points (1/2, 1/3), (1, 1/3), (1, 0); AP = 1/2 · 0 + (1/3)/2 + (1/3)/2 = 1/3.
+    AP = (3 · 2/3 + 6 · 1/3) / 9 = 4/9.
     """
     root, folder = room
     scene = read_scannet_scene(folder)
     inst = scene["instance"]
+    assert scene["void"].sum() == 400 + 60  # the floor and the unannotated vertices; not the table
     n = len(inst)
     floor_half, chair_a, chair_b = np.zeros(n, bool), inst == 1, (inst == 2)
     floor_half[200:400] = True
     b_plus = chair_b.copy()
     b_plus[np.flatnonzero(inst == 0)[:70]] = True
-    write_submission(root / "sub", "scene0001_00", np.stack([floor_half, chair_a, b_plus]), [0.95, 0.9, 0.8],
-                     ["chair"] * 3)
+    masks, scores = np.stack([floor_half, chair_a, b_plus]), [0.95, 0.9, 0.8]
+    plain = evaluate([{k: v for k, v in scene.items() if k != "void"}],
+                     [{"masks": masks, "scores": scores, "categories": ["chair"] * 3}])
+    assert plain["ap50"] == pytest.approx(5 / 18) and plain["ap25"] == pytest.approx(5 / 18)
+    assert plain["ap"] == pytest.approx(4 / 27)
+    write_submission(root / "sub", "scene0001_00", masks, scores, ["chair"] * 3)
     result = evaluate_files(root / "scans", root / "sub")
     (group,) = result["groups"]
     assert (group["category"], group["setup"], group["scenes"]) == ("chair", "scannet", 1)
     assert group["classes"]["chair"]["n_gt"] == 3
-    assert group["ap50"] == pytest.approx(5 / 18) and group["ap25"] == pytest.approx(5 / 18)
-    assert group["ap"] == pytest.approx(4 / 27)
+    assert group["ap50"] == pytest.approx(2 / 3) and group["ap25"] == pytest.approx(2 / 3)
+    assert group["ap"] == pytest.approx(4 / 9)
     assert main(["eval", "--gt", str(root / "scans"), "--pred", str(root / "sub")]) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert summary["mean"]["ap"] == pytest.approx(4 / 27)
+    assert summary["mean"]["ap"] == pytest.approx(4 / 9)
 
 
 def test_scannet_errors_are_one_line_and_name_the_file(room, capsys):
