@@ -325,10 +325,9 @@ def _cmd_segment(args) -> int:
     import time
     from pathlib import Path
 
+    from .scannet import is_scannet_scan, scannet_files, scene_id_of
     from .segmentation import segment
     from .solver.config import load_preset, parse_override
-
-    from .scannet import is_scannet_scan, scannet_files, scene_id_of
 
     start = time.perf_counter()
     if Path(args.scene).is_dir() and is_scannet_scan(args.scene):

@@ -405,3 +405,9 @@ def test_thin_walls_that_touch_are_two_objects_because_each_sees_its_own_points(
     split = [np.arange(0, 500), np.arange(250, 1500)]                              # half its points: one object
     keep, into = surface_overlap_keep(*args, masks=split, points_th=0.3)
     assert keep.tolist() == [False, True] and into.tolist() == [1, -1]
+
+
+def test_chair_room_is_the_chair_preset_with_anchors_off_the_planes():
+    room, chair = load_preset("chair_room").to_dict(), load_preset("chair").to_dict()
+    changed = {k for k in room if room[k] != chair[k]}
+    assert changed == {"anchor_planes", "description"} and room["anchor_planes"] == 6

@@ -10,6 +10,7 @@ Presets live in ``efem_np/presets/<name>.yaml`` and mirror the authors' inferenc
 ``chair``          real chair scenes (``real_chairs_*``)
 ``chair_synthetic`` synthetic chairs (``sapien_chairs_*``)
 ``chair_scannet``  ScanNet chairs (cylinder crops, 3 episodes, upright only)
+``chair_room``     chairs in scanned rooms: ``chair`` with ``anchor_planes``
 =================  ============================================================
 
     >>> cfg = load_preset("mug")                                   # a shipped preset
