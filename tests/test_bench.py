@@ -262,7 +262,7 @@ def test_cli_list_prints_the_sets(capsys, tmp_path):
     assert cli.main(["bench", "--out", str(tmp_path), "--list", "--no-meshes", "--no-dev-scenes",
                      "--setups", "chair,kitchen"]) == 0
     assert capsys.readouterr().out.split() == ["generated/chair_z", "generated/chair_so3", "generated/chair_pile",
-                                               "generated/kitchen_pile"]
+                                               "generated/chair_room", "generated/kitchen_pile"]
 
 
 def test_quick_with_setups_takes_those_sets_of_the_full_suite(capsys, tmp_path):
