@@ -188,12 +188,10 @@ def test_cli_segment_many(prior, tmp_path):
         assert res.returncode == 2 and res.stderr.count("\n") == 1 and msg in res.stderr, res.stderr
 
 
-def test_scannet_folders_give_their_scans_and_the_scannet_layout(client, tmp_path):
+def test_scannet_folders_give_their_scans_and_the_scannet_layout(prior, client, tmp_path):
     """A ScanNet tree: only each folder's *_vh_clean_2.ply is a scene (not _vh_clean.ply or .labels.ply);
-    --format scannet writes <scene id>.txt + pred_mask/, as `Segmentation.save_scannet` of a sequential run."""
-    import cloudpickle
-
-    import solver_helpers
+    --format scannet writes <scene id>.txt + pred_mask/, as `Segmentation.save_scannet` of a sequential run.
+    (`prior` keeps solver_helpers registered for pickling by value, which the chair prior below needs.)"""
     from efem_np.scannet import read_submission
     from efem_np.solver.config import load_preset
 
@@ -217,14 +215,10 @@ def test_scannet_folders_give_their_scans_and_the_scannet_layout(client, tmp_pat
     np.save(tmp_path / "copy" / "scene0000_00.npy", pts)
     with pytest.raises(ValueError, match="same ScanNet scene id 'scene0000_00'"):
         batch.segment_many([scans[0], tmp_path / "copy"], ("mug",), out_dir=tmp_path / "o", format="scannet")
-    cloudpickle.register_pickle_by_value(solver_helpers)
-    try:
-        chair = make_sphere_prior(tmp_path, category="chair")
-        mug_light = load_preset("mug", LIGHT)  # the chair preset's crops are for chairs, not these spheres
-        summary = batch.segment_many(scans, (chair,), out_dir=tmp_path / "sub", client=client, preset=mug_light,
-                                     format="scannet")
-    finally:
-        cloudpickle.unregister_pickle_by_value(solver_helpers)
+    chair = make_sphere_prior(tmp_path, category="chair")
+    mug_light = load_preset("mug", LIGHT)  # the chair preset's crops are for chairs, not these spheres
+    summary = batch.segment_many(scans, (chair,), out_dir=tmp_path / "sub", client=client, preset=mug_light,
+                                 format="scannet")
     assert summary.ok and len(summary.done) == 2
     for k, scan in enumerate(scans):
         seg = efem_np.segment(scan, priors=(chair,), preset=mug_light, seed=0)
