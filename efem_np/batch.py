@@ -103,6 +103,7 @@ def find_scenes(paths) -> list[tuple[Path, Path]]:
         Sorted by relative path within each folder, folders in the order given.
     """
     from .io import POINT_CLOUD_SUFFIXES
+    from .scannet import SCAN_SUFFIX
 
     items = [paths] if isinstance(paths, (str, os.PathLike)) else list(paths)
     if not items:
@@ -113,8 +114,10 @@ def find_scenes(paths) -> list[tuple[Path, Path]]:
             raise TypeError(f"The parameter `paths` must hold file or folder paths; got {type(item).__name__}")
         p = Path(os.fspath(item))
         if p.is_dir():
-            files = sorted(f for f in p.rglob("*") if f.is_file() and f.suffix.lower() in POINT_CLOUD_SUFFIXES
-                           and not f.name.startswith(".") and ".result" not in f.name and not _scannet_side_file(f))
+            found = [f for f in p.rglob("*") if f.is_file() and f.suffix.lower() in POINT_CLOUD_SUFFIXES
+                     and not f.name.startswith(".") and ".result" not in f.name]
+            scan_folders = {f.parent for f in found if f.name.endswith(SCAN_SUFFIX)}
+            files = sorted(f for f in found if not _scannet_side_file(f, scan_folders))
             if not files:
                 raise FileNotFoundError(f"scene folder {str(p)!r} holds no scene or point cloud files")
             pairs = [(f, f.relative_to(p)) for f in files]
@@ -132,14 +135,13 @@ def find_scenes(paths) -> list[tuple[Path, Path]]:
     return out
 
 
-def _scannet_side_file(path: Path) -> bool:
+def _scannet_side_file(path: Path, scan_folders) -> bool:
     """A ScanNet scene folder's other meshes (``_vh_clean.ply``, ``_vh_clean_2.labels.ply``), which are
-    not scans to segment: its ``_vh_clean_2.ply`` is the scan the benchmark's labels refer to."""
+    not scans to segment: its ``_vh_clean_2.ply`` is the scan the benchmark's labels refer to.
+    `scan_folders` holds the folders with such a scan."""
     from .scannet import SCAN_SUFFIX
 
-    if path.suffix.lower() != ".ply" or path.name.endswith(SCAN_SUFFIX):
-        return False
-    return any(path.parent.glob("*" + SCAN_SUFFIX))
+    return path.suffix.lower() == ".ply" and not path.name.endswith(SCAN_SUFFIX) and path.parent in scan_folders
 
 
 def result_path(out_dir, rel, format: str = "npz") -> Path:

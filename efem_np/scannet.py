@@ -149,9 +149,13 @@ def _category_of(label: str, categories, table) -> int:
     return 0
 
 
+def _check_scene_id(scene_id: str) -> None:
+    if not re.fullmatch(r"[A-Za-z0-9_.-]+", scene_id):
+        raise ValueError(f"The parameter `scene_id` must be a plain file name (letters, digits, _ . -); got {scene_id!r}")
+
+
 def _read_json(path: pathlib.Path, what: str, key: str):
-    if not path.is_file():
-        raise FileNotFoundError(f"ScanNet {what} {str(path)!r} does not exist (needed for the ground truth)")
+    """`key` of a JSON file whose existence the caller has checked."""
     try:
         with open(path, encoding="utf-8") as f:
             data = json.load(f)
@@ -323,8 +327,7 @@ def write_scannet_scene(folder, scene_id: str, points, instance, labels, *, norm
     k = int(instance.max()) + 1 if len(instance) else 0
     if len(labels) < k:
         raise ValueError(f"The parameter `labels` must name each of the {k} objects; got {len(labels)}")
-    if not re.fullmatch(r"[A-Za-z0-9_.-]+", scene_id):
-        raise ValueError(f"The parameter `scene_id` must be a plain file name (letters, digits, _ . -); got {scene_id!r}")
+    _check_scene_id(scene_id)
     mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(points), o3d.utility.Vector3iVector(
         np.zeros((0, 3), np.int32) if faces is None else np.asarray(faces, np.int32)))
     if normals is not None:
@@ -379,8 +382,7 @@ def write_submission(out_dir, scene_id: str, masks, scores, categories) -> pathl
     if unknown:
         raise ValueError(f"The ScanNet layout has no label id for {', '.join(unknown)}; known: "
                          f"{', '.join(sorted(LABEL_IDS))}")
-    if not re.fullmatch(r"[A-Za-z0-9_.-]+", scene_id):
-        raise ValueError(f"The parameter `scene_id` must be a plain file name (letters, digits, _ . -); got {scene_id!r}")
+    _check_scene_id(scene_id)
     out = pathlib.Path(os.fspath(out_dir))
     (out / "pred_mask").mkdir(parents=True, exist_ok=True)
     # an earlier summary goes first: were this write to stop half-way, no summary would name a

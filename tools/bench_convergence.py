@@ -43,7 +43,8 @@ import torch  # noqa: E402
 
 from efem_np.train._cache import load_shapes, open_cache  # noqa: E402
 from efem_np.train.augment import AugmentConfig  # noqa: E402
-from efem_np.train.loop import LOG_NAME, TrainConfig, _scale_decoder_inputs, network_for, train  # noqa: E402
+from efem_np.train.loop import (LOG_NAME, TrainConfig, _scale_decoder_inputs, decoder_input_rms,  # noqa: E402
+                                network_for, train)
 from efem_np.train.model import InnerDecoder, channel_equi_vec_normalize, sdf_loss_terms  # noqa: E402
 
 #: Recipe variants of part (b): TrainConfig fields on top of the `cpu` recipe (quarter width,
@@ -182,21 +183,12 @@ class GainDecoder(InnerDecoder):
 
     def set_gains(self, z_so3, z_inv, q):
         c = z_so3.shape[1]
-        rms = {"inner": torch.einsum("bcx,bmx->bmc", z_so3, q), "length": torch.linalg.vector_norm(q, dim=-1),
-               "z_inv": z_inv}
-        rms = {k: float(v.square().mean().sqrt()) for k, v in rms.items()}
+        rms = decoder_input_rms(z_so3, z_inv, q)
         self.gain[:c], self.gain[c], self.gain[c + 1:] = 1 / rms["inner"], 1 / rms["length"], 1 / rms["z_inv"]
         return rms
 
-    def forward(self, z_so3, z_inv, q):
-        c = z_so3.shape[1]
-        w = self.fc_in.weight * self.gain
-        a = torch.matmul(z_so3.transpose(1, 2), w[:, :c].t())
-        bias = torch.addmm(self.fc_in.bias, z_inv, w[:, c + 1:].t())
-        h = torch.baddbmm(bias[:, None, :], q, a) + torch.linalg.vector_norm(q, dim=-1, keepdim=True) * w[:, c]
-        for b in range(self.n_blocks):
-            h = getattr(self, f"block{b}")(h)
-        return self.fc_out(torch.relu(h)).squeeze(-1)
+    def fc_in_weight(self):
+        return self.fc_in.weight * self.gain
 
 
 def _with_decoder(network_class, decoder_class):

@@ -194,11 +194,12 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
     next_id = 0
     bar = tqdm(total=joint.episodes * (p1 + p2), desc="EFEM", unit="step", disable=not progress, leave=False)
     planes: dict = {}  # priors with the same plane settings share one search
+    anchors_from = []
     for c in configs:
         key = (c.anchor_planes, c.anchor_plane_distance, c.anchor_plane_fraction)
         if key not in planes:
             planes[key] = _off_planes(scene.points, c)
-    anchors_from = [planes[(c.anchor_planes, c.anchor_plane_distance, c.anchor_plane_fraction)] for c in configs]
+        anchors_from.append(planes[key])
     try:
         for episode in range(joint.episodes):
             unavailable = assigned.copy()

@@ -934,12 +934,17 @@ def _normalize_decoder_inputs(model: ShapePriorNet, batch) -> dict:
     return _scale_decoder_inputs(model.decoder, z_so3, z_inv, (queries - center[:, None, :]) / scale[:, None, None])
 
 
+def decoder_input_rms(z_so3, z_inv, q) -> dict:
+    """RMS of each input group of the decoder's first layer: ``inner`` ⟨z_so3_c, q⟩, ``length`` ‖q‖, ``z_inv``."""
+    groups = {"inner": torch.einsum("bcx,bmx->bmc", z_so3, q), "length": torch.linalg.vector_norm(q, dim=-1),
+              "z_inv": z_inv}
+    return {k: float(v.square().mean().sqrt()) for k, v in groups.items()}
+
+
 @torch.no_grad()
 def _scale_decoder_inputs(decoder, z_so3, z_inv, q) -> dict:
     """Divide `decoder`'s ``fc_in`` columns of each input group by its RMS over these inputs; the RMS."""
-    groups = {"inner": torch.einsum("bcx,bmx->bmc", z_so3, q), "length": torch.linalg.vector_norm(q, dim=-1),
-              "z_inv": z_inv}
-    rms = {k: float(v.square().mean().sqrt()) for k, v in groups.items()}
+    rms = decoder_input_rms(z_so3, z_inv, q)
     c = z_so3.shape[1]
     w = decoder.fc_in.weight
     for cols, key in ((slice(0, c), "inner"), (slice(c, c + 1), "length"), (slice(c + 1, 2 * c + 1), "z_inv")):

@@ -489,9 +489,13 @@ class InnerDecoder(nn.Module):
             self.add_module(f"block{b}", ResnetBlockFC(h))
         self.fc_out = nn.Linear(h, 1)
 
+    def fc_in_weight(self) -> torch.Tensor:
+        """The weight fc_in applies, (H, 2c + 1) on [inner, length, z_inv] (a subclass may reparametrise it)."""
+        return self.fc_in.weight
+
     def forward(self, z_so3: torch.Tensor, z_inv: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
         c = z_so3.shape[1]
-        w = self.fc_in.weight  # (H, 2c + 1) acting on [inner, length, z_inv]
+        w = self.fc_in_weight()
         # fc_in folded per shape (exact): W_inner·<z_so3, q> = q·A with A = (W_inner z_so3)ᵀ (3, H),
         # and W_inv·z_inv + bias is one (H,) row per shape
         a = torch.matmul(z_so3.transpose(1, 2), w[:, :c].t())  # (B, 3, H)
