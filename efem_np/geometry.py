@@ -6,6 +6,8 @@ surface (a narrow band), interpolating the rest. Marching cubes is scikit-image'
 
 `find_planes` marks the points of a scene's dominant planes (floor, table, walls): Open3D's
 RANSAC, one plane after the other, each refitted to its inliers.
+
+`point_spacing` is a cloud's median nearest-neighbour distance, the scale of its sampling.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["extract_surface", "find_planes"]
+__all__ = ["extract_surface", "find_planes", "point_spacing"]
 
 log = logging.getLogger(__name__)
 
@@ -164,3 +166,24 @@ def find_planes(points, *, max_planes: int, distance: float, min_fraction: float
             break
         on_plane[idx[inliers]] = True
     return on_plane
+
+
+def point_spacing(points: np.ndarray, *, max_queries: int = 50_000) -> float:
+    """Median distance from a point to its nearest neighbour (Open3D), in the points' units.
+
+    Over all points up to `max_queries` of them, else over that many points drawn with a fixed
+    seed (each still searched against the whole cloud, so the median stays unbiased).
+    """
+    import open3d as o3d
+
+    if len(points) < 2:
+        return 0.0
+    if len(points) <= max_queries:
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+        return float(np.median(np.asarray(pcd.compute_nearest_neighbor_distance())))
+    pts = np.ascontiguousarray(points, dtype=np.float32)
+    queries = pts[np.random.default_rng(0).choice(len(pts), max_queries, replace=False)]
+    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(pts))
+    nns.knn_index()
+    _, sq = nns.knn_search(o3d.core.Tensor(queries), 2)
+    return float(np.sqrt(np.median(sq.numpy()[:, 1])))

@@ -41,6 +41,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .geometry import point_spacing
+
 __all__ = ["Segmentation", "segment"]
 
 log = logging.getLogger(__name__)
@@ -217,27 +219,6 @@ _TAB20 = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 10
 
 
 # -- inputs ------------------------------------------------------------------------------------------
-
-def point_spacing(points: np.ndarray, *, max_queries: int = 50_000) -> float:
-    """Median distance from a point to its nearest neighbour (Open3D), in the points' units.
-
-    Over all points up to `max_queries` of them, else over that many points drawn with a fixed
-    seed (each still searched against the whole cloud, so the median stays unbiased).
-    """
-    import open3d as o3d
-
-    if len(points) < 2:
-        return 0.0
-    if len(points) <= max_queries:
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-        return float(np.median(np.asarray(pcd.compute_nearest_neighbor_distance())))
-    pts = np.ascontiguousarray(points, dtype=np.float32)
-    queries = pts[np.random.default_rng(0).choice(len(pts), max_queries, replace=False)]
-    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(pts))
-    nns.knn_index()
-    _, sq = nns.knn_search(o3d.core.Tensor(queries), 2)
-    return float(np.sqrt(np.median(sq.numpy()[:, 1])))
-
 
 #: How the normals of `segment` are estimated when none are given (said in `Segmentation.notes`).
 NORMALS_METHOD = ("Open3D PCA normals (radius 5x the median point spacing, at most 30 neighbours) oriented "
