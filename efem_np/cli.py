@@ -619,6 +619,60 @@ def _cmd_eval(args) -> int:
     return 0
 
 
+def _add_explain(subparsers) -> None:
+    p = subparsers.add_parser(
+        "explain", help="segment scenes with ground truth and say what happened to every object",
+        description="Run EFEM on scene files that carry ground truth and report every object's fate: "
+                    "accepted (with IoU, recall, precision), poor mask, never started, died in phase 1 "
+                    "(too small or duplicate, at which step), drifted (onto what), rejected (which check, "
+                    "with its value), removed in phase 2, or merged. Prints a table per scene and a "
+                    "summary of the causes, then one JSON line.")
+    p.add_argument("scenes", nargs="+", metavar="SCENE", help="scene files with ground truth (.npz)")
+    p.add_argument("--prior", action="append", metavar="NAME_OR_FILE",
+                   help=f"a shipped prior ({_shipped_names()}) or a weight file; repeat for several (default: mug)")
+    p.add_argument("--preset", metavar="NAME_OR_FILE", help="solver preset for every prior (default: each "
+                                                            "prior's own)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="settings",
+                   help="override one solver setting (YAML value); repeatable")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default: 0)")
+    p.add_argument("--json", metavar="OUT.json", help="also write every object's fate to this file")
+    p.set_defaults(func=_cmd_explain)
+
+
+def _cmd_explain(args) -> int:
+    import json
+    from dataclasses import asdict
+
+    from .fates import FATES, explain, format_fates, summarise
+    from .io import atomic_write
+    from .solver.config import load_preset, parse_override
+
+    scenes = [_existing_file(s, "scene") for s in args.scenes]
+    if args.seed < 0:
+        raise ValueError(f"--seed must be >= 0; got {args.seed}")
+    overrides = dict(parse_override(text) for text in args.settings)
+    preset = load_preset(args.preset, overrides) if args.preset else (overrides or None)
+    everything, rows = [], []
+    for scene in scenes:
+        _, fates = explain(scene, priors=tuple(args.prior or ("mug",)), preset=preset, seed=args.seed)
+        print(format_fates(fates, str(scene)) + "\n")
+        everything += fates
+        rows.append({"scene": str(scene), "objects": [asdict(f) for f in fates]})
+    total = summarise(everything)
+    print("| " + " | ".join(FATES) + " | median IoU | median recall | median precision |")
+    print("|" + "---|" * (len(FATES) + 3))
+    print("| " + " | ".join(str(total[f]) for f in FATES) + " | "
+          + " | ".join(f"{total[k]:.2f}" for k in ("median_iou", "median_recall", "median_precision")) + " |")
+    if args.json:
+        from pathlib import Path
+
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        with atomic_write(args.json, "w") as fh:
+            json.dump(_json_safe({"scenes": rows, "summary": total}), fh, indent=1)
+    print(json.dumps(_json_safe(total), sort_keys=True))
+    return 0
+
+
 def _add_baseline(subparsers) -> None:
     p = subparsers.add_parser(
         "baseline", help="segment scenes with plane removal + DBSCAN (the classical baseline)",
@@ -848,6 +902,7 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_segment_many(subparsers)
     _add_make_scenes(subparsers)
     _add_eval(subparsers)
+    _add_explain(subparsers)
     _add_baseline(subparsers)
     _add_bench(subparsers)
     return parser

@@ -815,6 +815,8 @@ class _Recorder:
             stages.append(stage)
 
     def __call__(self, event, *, scene, episode, step, pools=None, accepted=None):
+        if event == "checks":            # the same pools again, before the failures are dropped
+            return
         if event == "init":
             if self.trace.points is None:
                 self.trace.points = np.array(scene.points, np.float32, copy=True)

@@ -294,7 +294,29 @@ def test_callback_sees_every_stage_and_changes_nothing(prior, scene, seg):
     watched = efem_np.segment(pts, nrm, priors=(prior,), preset=FAST, seed=0, callback=watch)
     assert np.array_equal(watched.masks, seg.masks) and np.array_equal(watched.scores, seg.scores)
     names = [e[0] for e in events]
-    assert names[0] == "init" and names[-1] == "accept" and names.count("reject") == 2
+    assert names[0] == "init" and names[-1] == "accept" and names.count("reject") == names.count("checks") == 2
+    assert all(names[i + 1] == "reject" for i, n in enumerate(names) if n == "checks")
     cfg = load_preset("mug", FAST)
     assert names.count("estep") == names.count("removal") == cfg.phase1_steps + cfg.phase2_steps
-    assert events[0][2] == 60                             # the initial proposals
+    assert events[0][2] == 60 + 3          # the random crops, and one per sphere standing apart (component_seeds)
+
+
+def test_component_seeds_alone_find_objects_that_stand_apart(prior, scene):
+    pts, nrm, inst = scene
+    seeded = efem_np.segment(pts, nrm, priors=(prior,), preset={"init_count": [0], "component_seeds": True}, seed=0)
+    assert len(seeded) == 3
+    for g in range(3):
+        assert max(iou(m, inst == g) for m in seeded.masks) > 0.8
+    none = efem_np.segment(pts, nrm, priors=(prior,), preset={"init_count": [0], "component_seeds": False}, seed=0)
+    assert len(none) == 0
+
+
+def test_mask_completion_only_adds_points_of_the_object(prior, scene):
+    pts, nrm, inst = scene
+    plain = efem_np.segment(pts, nrm, priors=(prior,), preset=dict(FAST, mask_completion=0.0), seed=0)
+    grown = efem_np.segment(pts, nrm, priors=(prior,), preset=dict(FAST, mask_completion=0.3), seed=0)
+    assert np.array_equal(plain.scores, grown.scores)
+    for a, b in zip(plain.masks, grown.masks):
+        assert not (a & ~b).any()                                  # nothing is taken away
+        g = np.bincount(inst[a][inst[a] >= 0]).argmax()
+        assert np.all(inst[b & ~a] == g)                           # what is added is the same sphere's

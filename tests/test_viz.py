@@ -21,7 +21,8 @@ from efem_np import viz  # noqa: E402
 from efem_np.evaluate import evaluate  # noqa: E402
 from solver_helpers import THREE_SPHERES, make_sphere_prior, sphere_scene  # noqa: E402
 
-LIGHT = {"init_count": [40], "phase1_steps": 5, "phase2_steps": 2, "mesh_resolution": 32, "mesh_coarse": 16}
+LIGHT = {"init_count": [40], "phase1_steps": 5, "phase2_steps": 2, "mesh_resolution": 32, "mesh_coarse": 16,
+         "component_seeds": False}  # exactly init_count initial proposals, whatever the scene
 
 
 @pytest.fixture(scope="module")

@@ -120,6 +120,27 @@ class SolverConfig:
         coarse_fraction=0.25`` and ``reject_mesh_resolution=64`` a scene takes about 2.5x less time
         (README, "Segmentation speed"), but over the benchmark's 25 sets AP fell by 0.044 and AP50
         by 0.059 on average (`tools/compare_bench.py`, README), so the presets leave it off.
+    support_planes, support_plane_distance, support_plane_fraction : int, float (m), float
+        The scene's support planes that component seeds and mask completion set aside: the
+        largest plane always (the table or floor), each further one (box walls, shelf boards) only
+        if it holds `support_plane_fraction` of the scene; a point within
+        `support_plane_distance` of one lies on it.
+    component_link : float
+        Two points off the support planes are connected when they are closer than this many median
+        point spacings of the scene (the connected components of component seeds and mask completion).
+    component_seeds : bool
+        Not in the authors' method: besides the random crops, one initial proposal per connected
+        component off the support planes, its crop the whole component, for every component of at
+        least `min_proposal_size` points that fits in the E-step neighbourhood (radius about its
+        centroid under `error_radius`). An object standing apart is then one component, and one
+        proposal starts with all of it in view. It draws no random number, so the random crops
+        are the same with and without it.
+    mask_completion : float
+        Not in the authors' method (0: off): every output mask grows over the points connected to
+        it (`component_link`) that lie within this distance (canonical units) of its instance's
+        reconstructed surface, off the support planes and outside every other instance's mask.
+        The prior's reconstruction misses thin parts (a handle), whose points then fall outside
+        the |sdf| band of the output mask, yet they hang on to the object's points.
     description : str
     """
 
@@ -168,6 +189,12 @@ class SolverConfig:
     reject_mesh_resolution: int = 0
     coarse_steps: int = 0
     coarse_fraction: float = 1.0
+    support_planes: int = 6
+    support_plane_distance: float = 0.006
+    support_plane_fraction: float = 0.05
+    component_link: float = 2.5
+    component_seeds: bool = False
+    mask_completion: float = 0.0
     description: str = field(default="", compare=False)
 
     def __post_init__(self):
@@ -186,7 +213,7 @@ class SolverConfig:
             raise ValueError(f"invalid solver setting `{key}`: {msg}")
 
         for key in ("phase1_steps", "phase2_steps", "schedule_end_step", "icp_iterations", "coarse_steps",
-                    "anchor_planes"):
+                    "anchor_planes", "support_planes"):
             if not isinstance(getattr(self, key), int) or getattr(self, key) < 0:
                 bad(key, f"expected an int >= 0, got {getattr(self, key)!r}")
         for key in ("episodes", "min_proposal_size", "n_store", "mesh_resolution", "mesh_coarse"):
@@ -210,7 +237,10 @@ class SolverConfig:
             v = getattr(self, f.name)
             if f.type == "float" and (isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0):
                 bad(f.name, f"expected a number >= 0, got {v!r}")
-        for key in ("init_radius", "error_radius", "anchor_plane_distance"):
+        if not isinstance(self.component_seeds, bool):
+            bad("component_seeds", f"expected true or false, got {self.component_seeds!r}")
+        for key in ("init_radius", "error_radius", "anchor_plane_distance", "support_plane_distance",
+                    "component_link"):
             if not getattr(self, key) > 0:
                 bad(key, f"expected a length > 0 (m), got {getattr(self, key)!r}")
         if isinstance(self.coarse_fraction, bool) or not isinstance(self.coarse_fraction, (int, float)) \
@@ -250,6 +280,7 @@ class SolverConfig:
             raise ValueError(f"The parameter `factor` must be > 0; got {factor!r}")
         return dataclasses.replace(self, init_radius=self.init_radius * f, error_radius=self.error_radius * f,
                                    anchor_plane_distance=self.anchor_plane_distance * f,
+                                   support_plane_distance=self.support_plane_distance * f,
                                    scale_radial=tuple(v * f for v in self.scale_radial),
                                    scale_height=tuple(v * f for v in self.scale_height))
 

@@ -235,7 +235,7 @@ class Pool:
 
 
 def init_pool(scene: Scene, available: np.ndarray, count: int, radius: float, crop: str, rng,
-              prior_index: int, first_id: int, anchors_from: np.ndarray | None = None) -> Pool:
+              prior_index: int, first_id: int, anchors_from: np.ndarray | None = None, crops=()) -> Pool:
     """`count` initial proposals (reference §3.4).
 
     Parameters
@@ -253,6 +253,9 @@ def init_pool(scene: Scene, available: np.ndarray, count: int, radius: float, cr
     anchors_from : (N,) bool, optional
         Draw the anchors only from these of the available points (``anchor_planes``), or from all
         available points where none of them is left.
+    crops : sequence of (M_j,) int arrays
+        Further proposals after the `count` random ones, each with W0 = 1 on exactly these
+        (available) scene points (``component_seeds``).
     """
     candidates = np.flatnonzero(available)
     if anchors_from is not None and np.any(available & anchors_from):
@@ -261,5 +264,10 @@ def init_pool(scene: Scene, available: np.ndarray, count: int, radius: float, cr
         count = 0
     anchors = candidates[rng.integers(0, len(candidates), count)] if count else np.zeros(0, np.int64)
     support = scene.radius_search(scene.points[anchors], radius, cylinder=crop == "cylinder", exclude=~available)
+    if len(crops):
+        owner = np.concatenate([support.owner()] + [np.full(len(c), count + j, np.int64) for j, c in enumerate(crops)])
+        index = np.concatenate([support.index] + [np.asarray(c, np.int64) for c in crops])
+        count += len(crops)
+        support, _ = Ragged.from_rows(owner, index, count)
     return Pool(prior_index=prior_index, ids=np.arange(first_id, first_id + count, dtype=np.int64),
                 support=support, weight=np.ones(len(support.index), dtype=np.float64))

@@ -166,19 +166,31 @@ def pose_one(samples: np.ndarray, center: np.ndarray, z_so3, z_inv, s_obs: float
     return best
 
 
+def _outside(name: str, value: float, bounds, unit: str) -> str:
+    """"" if `value` lies in `bounds`, else what went wrong ("radial 0.092 m > 0.080")."""
+    if not np.isfinite(value):
+        return f"{name} not finite"
+    if value < bounds[0]:
+        return f"{name} {value:.3f}{unit} < {bounds[0]:.3f}"
+    if value > bounds[1]:
+        return f"{name} {value:.3f}{unit} > {bounds[1]:.3f}"
+    return ""
+
+
 def reject_pool(scene: Scene, prior, codebook: dict, pool: Pool, cfg: SolverConfig,
                 rng: np.random.Generator) -> tuple[Pool, np.ndarray]:
     """Meshes, poses and coverage of every proposal; returns (pool with ``extra``, keep mask).
 
     ``extra`` gains ``mesh`` (list of trimesh), ``rotation`` (K, 3, 3), ``translation`` (K, 3),
-    ``scale`` (K,), ``bbox_extents`` (K, 3), ``coverage`` (K,), ``db_score`` (K,) and
-    ``codebook_index`` (K,), the winning codebook row (-1 where no mesh came out).
+    ``scale`` (K,), ``bbox_extents`` (K, 3), ``coverage`` (K,), ``db_score`` (K,),
+    ``codebook_index`` (K,), the winning codebook row (-1 where no mesh came out), and ``failed``
+    (list of str): the checks each proposal failed, as "radial 0.092 m > 0.080" ("" where it passed).
     """
     k = len(pool)
     up_index = _AXES.get(str(prior.up_axis).lower().lstrip("+"), 2)
     extra = {"mesh": [], "rotation": np.tile(np.eye(3), (k, 1, 1)), "translation": np.zeros((k, 3)),
              "scale": np.zeros(k), "bbox_extents": np.zeros((k, 3)), "coverage": np.zeros(k),
-             "db_score": np.zeros(k), "codebook_index": np.full(k, -1, dtype=np.int64)}
+             "db_score": np.zeros(k), "codebook_index": np.full(k, -1, dtype=np.int64), "failed": ["no surface"] * k}
     keep = np.zeros(k, dtype=bool)
     latent = pool.latent
     for i in range(k):
@@ -208,8 +220,10 @@ def reject_pool(scene: Scene, prior, codebook: dict, pool: Pool, cfg: SolverConf
         height = float(np.abs(canon[:, up_index]).max())
         up_world = rot[:, up_index]
         tilt = float(np.degrees(np.arccos(np.clip(up_world @ scene.up, -1.0, 1.0))))
-        keep[i] = (cfg.scale_radial[0] <= radial <= cfg.scale_radial[1]
-                   and cfg.scale_height[0] <= height <= cfg.scale_height[1]
-                   and cfg.orientation_range[0] <= tilt <= cfg.orientation_range[1])
+        failed = [_outside(name, value, bounds, unit) for name, value, bounds, unit in
+                  (("radial", radial, cfg.scale_radial, " m"), ("height", height, cfg.scale_height, " m"),
+                   ("tilt", tilt, cfg.orientation_range, " deg"))]
+        extra["failed"][i] = ", ".join(f for f in failed if f)
+        keep[i] = not extra["failed"][i]
     pool.extra = extra
     return pool, keep

@@ -16,7 +16,12 @@ For each episode:
    angle < ``output_normal_th``) on its neighbourhood, confidence C = S1 · min(S2, δ_C) / δ_C;
 7. an instance whose reconstructed surface mostly lies on a more confident one's is one object
    fitted twice: it is dropped and its mask joins the other's (`efem_np.solver.removal`);
-8. the instances are accepted: their points become unavailable to later episodes.
+8. with ``mask_completion``, each mask grows over the points attached to it near its
+   reconstruction (`efem_np.solver.support`);
+9. the instances are accepted: their points become unavailable to later episodes.
+
+With ``component_seeds``, step 1 also starts one proposal on each connected component off the
+support planes that may be one object (`efem_np.solver.support`).
 
 The step index used by the schedules is global (phase 2 continues the count of phase 1). Phase
 lengths, Ω_joint and the joint removal thresholds come from the first prior's config; everything
@@ -38,9 +43,10 @@ from .config import SolverConfig
 from .estep import e_step
 from .joint import sample_joint
 from .mstep import encode_pool, sample_independent
-from .proposals import Pool, Ragged, Scene, init_pool
+from .proposals import Pool, Scene, init_pool
 from .reject import prepare_codebook, reject_pool
 from .removal import duplicate_keep, inclusion_keep, mask_matrix, remove_small, surface_overlap_keep
+from .support import complete_masks, component_crops, scene_support
 
 __all__ = ["SolverResult", "solve"]
 
@@ -110,11 +116,6 @@ def _off_planes(points, cfg: SolverConfig):
                         min_fraction=cfg.anchor_plane_fraction)
 
 
-def _empty_pool(prior_index: int) -> Pool:
-    return Pool(prior_index=prior_index, ids=np.zeros(0, np.int64),
-                support=Ragged(np.zeros(1, np.int64), np.zeros(0, np.int64)), weight=np.zeros(0))
-
-
 def _codebook(prior) -> dict:
     from ..codebook import load_codebook
 
@@ -161,9 +162,11 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
         Watches the solve (e.g. to draw the proposals at chosen steps): called as
         ``callback(event, scene=..., episode=..., step=..., pools=...)`` with `event` one of
         ``"init"`` (the initial proposals), ``"estep"`` (after an E-step, before removal: per
-        prior in phase 1, once for all in phase 2), ``"removal"`` (after a step's removals), ``"reject"`` (after a
-        rejection stage) and ``"accept"`` (``accepted``: the episode's instances as dicts, instead of
-        `pools`). `pools` is a list with one `Pool` per prior, in scene indices (this solve's point
+        prior in phase 1, once for all in phase 2), ``"removal"`` (after a step's removals),
+        ``"checks"`` (a rejection stage's pools before it drops the failures: ``extra["failed"]``
+        says which check each proposal failed), ``"reject"`` (after a rejection stage) and
+        ``"accept"`` (``accepted``: the episode's instances as dicts, with the proposal ``id`` each
+        came from, instead of `pools`). `pools` is a list with one `Pool` per prior, in scene indices (this solve's point
         order). The callback must only read: it sees the solver's live state, and a random draw or
         a change would alter the result.
 
@@ -200,6 +203,10 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
         if key not in planes:
             planes[key] = _off_planes(scene.points, c)
         anchors_from.append(planes[key])
+    support = None
+    if any(c.component_seeds or c.mask_completion > 0 for c in configs):
+        with timer("support"):
+            support = scene_support(scene, next(c for c in configs if c.component_seeds or c.mask_completion > 0))
     try:
         for episode in range(joint.episodes):
             unavailable = assigned.copy()
@@ -207,10 +214,12 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
             pools = []
             with timer("init"):
                 for i, cfg in enumerate(configs):
-                    count = cfg.init_count_for(episode) if available.sum() > cfg.min_proposal_size else 0
+                    enough = available.sum() > cfg.min_proposal_size
+                    count = cfg.init_count_for(episode) if enough else 0
+                    crops = component_crops(scene, support, available, cfg) if enough and cfg.component_seeds else []
                     pools.append(init_pool(scene, available, count, cfg.init_radius, cfg.init_crop, rng, i, next_id,
-                                           anchors_from=anchors_from[i]))
-                    next_id += count
+                                           anchors_from=anchors_from[i], crops=crops))
+                    next_id += len(pools[-1])
             log.debug("episode %d: %s initial proposals", episode, [len(p) for p in pools])
             notify("init", episode=episode, step=None, pools=list(pools))
 
@@ -239,7 +248,9 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
                 bar.set_postfix(active=sum(len(p) for p in pools))
             if ran1:
                 with timer("reject"):
-                    pools = _reject(scene, priors, codebooks, pools, configs, rng)
+                    checked = _check(scene, priors, codebooks, pools, configs, rng)
+                notify("checks", episode=episode, step=p1 - 1, pools=list(checked))
+                pools = _drop_failed(checked)
                 notify("reject", episode=episode, step=p1 - 1, pools=list(pools))
 
             ran2 = False
@@ -264,7 +275,9 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
                 bar.set_postfix(active=sum(len(p) for p in pools))
             if ran2:
                 with timer("reject"):
-                    pools = _reject(scene, priors, codebooks, pools, configs, rng)
+                    checked = _check(scene, priors, codebooks, pools, configs, rng)
+                notify("checks", episode=episode, step=last_step, pools=list(checked))
+                pools = _drop_failed(checked)
                 notify("reject", episode=episode, step=last_step, pools=list(pools))
 
             first_of_episode = len(accepted)
@@ -279,7 +292,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
                         inside = (np.abs(pool.sdf) < cfg.output_sdf_th) & (pool.deg < cfg.output_normal_th)
                     confidence = _confidence(pool, cfg)
                     for k in range(len(pool)):
-                        candidates.append(dict(mask=pool.support.index[inside & (own == k)],
+                        candidates.append(dict(id=int(pool.ids[k]), mask=pool.support.index[inside & (own == k)],
                                                score=float(confidence[k]), s1=float(pool.s1[k]),
                                                coverage=float(pool.extra["coverage"][k]),
                                                prior_index=pool.prior_index,
@@ -290,7 +303,10 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
                                                mesh=pool.extra["mesh"][k], latent=pool.latent[k],
                                                matched=_shape_name(codebooks[pool.prior_index],
                                                                    pool.extra["codebook_index"][k])))
-                for c in _merge_one_surface(candidates, joint):
+                candidates = _merge_one_surface(candidates, joint)
+                if support is not None:
+                    complete_masks(scene, support, candidates, configs, assigned)
+                for c in candidates:
                     accepted.append(c)
                     assigned[c["mask"]] = True
             notify("accept", episode=episode, step=None, accepted=accepted[first_of_episode:])
@@ -316,15 +332,14 @@ def _shape_name(codebook: dict, j) -> str:
     return str(names[j]) if names is not None and 0 <= int(j) < len(names) else ""
 
 
-def _reject(scene, priors, codebooks, pools, configs, rng):
-    out = []
-    for i, pool in enumerate(pools):
-        if not len(pool):
-            out.append(pool)
-            continue
-        pool, keep = reject_pool(scene, priors[i], codebooks[i], pool, configs[i], rng)
-        out.append(pool.take(keep))
-    return out
+def _check(scene, priors, codebooks, pools, configs, rng):
+    """Every pool with its rejection checks run (``extra``), nobody dropped yet."""
+    return [reject_pool(scene, priors[i], codebooks[i], pool, configs[i], rng)[0] if len(pool) else pool
+            for i, pool in enumerate(pools)]
+
+
+def _drop_failed(pools):
+    return [p.take(np.array([not f for f in p.extra["failed"]], bool)) if len(p) else p for p in pools]
 
 
 def _confidence(pool: Pool, cfg: SolverConfig) -> np.ndarray:

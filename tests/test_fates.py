@@ -1,0 +1,76 @@
+"""The fate report (`efem_np.fates`): every object's fate from the solver's events."""
+
+import json
+
+import numpy as np
+import pytest
+
+from efem_np.cli import main
+from efem_np.fates import FATES, FateRecorder, _fate_of, _Stage, explain, format_fates, summarise
+from solver_helpers import THREE_SPHERES, make_sphere_prior, sphere_scene
+
+
+def recorder(stages):
+    rec = FateRecorder(np.zeros((1, 3)), np.zeros(1, np.int64))
+    rec.stages = [_Stage(*s) for s in stages]
+    return rec
+
+
+def test_each_fate_from_a_hand_written_history():
+    # proposal id -> object; p1 has 2 steps (0, 1), p2 one step (2)
+    rec = recorder([
+        ("init", None, {0: 0, 1: 1, 2: 2, 5: 4, 6: 5}),
+        ("estep", 0, {0: 0, 1: 1, 2: 2, 5: 4, 6: 5}, {0: 900, 1: 120, 2: 800, 5: 900, 6: 900}),
+        ("removal", 0, {0: 0, 2: 2, 5: 4, 6: 5}),
+        ("estep", 1, {0: 0, 2: -1, 5: 4, 6: 5}, {0: 900, 2: 400, 5: 900, 6: 900}),
+        ("removal", 1, {0: 0, 2: -1, 5: 4, 6: 5}),
+        ("checks", 1, {0: 0, 2: -1, 5: 4, 6: 5}, {}, {0: "radial 0.092 m > 0.080", 2: "", 5: "", 6: ""}),
+        ("reject", 1, {2: -1, 5: 4, 6: 5}),
+        ("estep", 2, {2: -1, 5: 4, 6: 5}, {2: 400, 5: 900, 6: 900}),
+        ("removal", 2, {5: 4, 6: 5}),
+        ("checks", 2, {5: 4, 6: 5}, {}, {5: "", 6: ""}),
+        ("reject", 2, {5: 4, 6: 5}),
+        ("accept", None, {5: -3}),
+    ])
+    fate = {g: _fate_of(g, rec, 300, 2) for g in range(6)}
+    assert fate[0][:3] == ("rejected", "radial 0.092 m > 0.080", 1)
+    assert fate[1][:3] == ("died in phase 1", "too small (120 inliers < 300)", 0)
+    assert fate[2][:3] == ("drifted", "onto the background", 0)
+    assert fate[3][0] == "never started" and fate[3][3] == 0
+    assert fate[4][0] == "accepted" and fate[4][3] == 1
+    assert fate[5][0] == "merged"
+
+
+@pytest.fixture(scope="module")
+def prior(tmp_path_factory):
+    return make_sphere_prior(tmp_path_factory.mktemp("sphere"))
+
+
+def test_explain_accepts_the_spheres_and_counts_their_crops(prior, tmp_path):
+    pts, nrm, inst = sphere_scene(THREE_SPHERES)
+    seg, fates = explain({"points": pts, "normals": nrm, "instance": inst}, priors=(prior,),
+                         preset={"init_count": [60]})
+    assert [f.instance for f in fates] == [0, 1, 2]
+    for f in fates:
+        assert f.fate == "accepted" and f.iou > 0.5 and f.started >= 1 and f.points == np.count_nonzero(inst == f.instance)
+    summary = summarise(fates)
+    assert summary["accepted"] == 3 and sum(summary[k] for k in FATES) == 3 and summary["median_iou"] > 0.5
+    assert "| 0 |" in format_fates(fates, "spheres") and len(seg) >= 3
+    with pytest.raises(ValueError, match="`scene` must carry ground truth"):
+        explain({"points": pts, "normals": nrm}, priors=(prior,))
+
+
+def test_explain_command_writes_the_fates(prior, tmp_path, capsys, monkeypatch):
+    # the analytic sphere prior is a Python object, not a weight file: hand it to the command
+    monkeypatch.setattr("efem_np.segmentation._load_priors", lambda priors: ([prior], ["sphere"]))
+    pts, nrm, inst = sphere_scene(THREE_SPHERES)
+    scene = tmp_path / "scene_000.npz"
+    np.savez(scene, points=pts, normals=nrm, instance=inst, semantic=(inst >= 0).astype(np.int32),
+             category=np.array("sphere"))
+    out = tmp_path / "fates" / "f.json"
+    assert main(["explain", str(scene), "--set", "init_count=[60]",
+                 "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "| accepted |" in text and json.loads(text.strip().splitlines()[-1])["accepted"] == 3
+    assert [o["fate"] for o in json.loads(out.read_text())["scenes"][0]["objects"]] == ["accepted"] * 3
+    assert main(["explain", str(tmp_path / "missing.npz")]) == 2

@@ -1,0 +1,126 @@
+"""Component seeds, mask completion and the rejection's reasons (`efem_np.solver.support`, `reject`)."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from efem_np.solver.config import SolverConfig
+from efem_np.solver.proposals import Scene, init_pool
+from efem_np.solver.reject import _outside
+from efem_np.solver.support import complete_masks, component_crops, scene_support
+
+UP = np.array([0.0, 0.0, 1.0])
+
+
+def table(rng, half=0.3, spacing=0.004):
+    axis = np.arange(-half, half, spacing)
+    gx, gy = np.meshgrid(axis, axis, indexing="ij")
+    return np.c_[gx.ravel(), gy.ravel(), np.zeros(gx.size)] + np.c_[rng.uniform(-1e-3, 1e-3, (gx.size, 2)),
+                                                                      np.zeros(gx.size)]
+
+
+def cylinder_wall(centre, radius, height, spacing=0.004):
+    """The side of an upright cylinder standing on z = 0, sampled on a grid of `spacing`."""
+    n_around = int(2 * np.pi * radius / spacing)
+    a = np.linspace(0, 2 * np.pi, n_around, endpoint=False)
+    z = np.arange(spacing, height, spacing)
+    ga, gz = np.meshgrid(a, z, indexing="ij")
+    return np.c_[centre[0] + radius * np.cos(ga.ravel()), centre[1] + radius * np.sin(ga.ravel()), gz.ravel()]
+
+
+def handle(centre, radius, spacing=0.004):
+    """A bar sticking out of the wall at x = centre + radius, 3 cm long, at mid height."""
+    x = np.arange(centre[0] + radius + spacing, centre[0] + radius + 0.03, spacing)
+    y = np.arange(-0.006, 0.0061, spacing) + centre[1]
+    gx, gy = np.meshgrid(x, y, indexing="ij")
+    return np.c_[gx.ravel(), gy.ravel(), np.full(gx.size, 0.04)]
+
+
+def scene_of(*parts):
+    pts = np.concatenate(parts).astype(np.float32)
+    labels = np.concatenate([np.full(len(p), i - 1) for i, p in enumerate(parts)])
+    return Scene(pts, np.tile(UP, (len(pts), 1)).astype(np.float32)), labels
+
+
+def test_components_off_the_support_plane_become_seed_crops():
+    rng = np.random.default_rng(0)
+    a, b = cylinder_wall((-0.1, 0, 0), 0.04, 0.1), cylinder_wall((0.12, 0.05, 0), 0.04, 0.1)
+    wide = cylinder_wall((0.0, -0.2, 0), 0.09, 0.05)        # radius 9 cm: beyond error_radius 0.08
+    scene, labels = scene_of(table(rng), a, b, wide)
+    cfg = SolverConfig(error_radius=0.08, component_seeds=True, min_proposal_size=300)
+    support = scene_support(scene, cfg)
+    # the bottom rows of each wall lie within support_plane_distance of the table, and on it
+    above = scene.points[:, 2] > cfg.support_plane_distance
+    assert support.on_plane[labels == -1].all() and not support.on_plane[(labels >= 0) & above].any()
+    available = np.ones(len(scene), bool)
+    crops = component_crops(scene, support, available, cfg)
+    assert sorted({int(labels[c][0]) for c in crops}) == [0, 1]
+    for c in crops:
+        assert len(np.unique(labels[c])) == 1
+        assert len(c) == np.count_nonzero((labels == labels[c][0]) & ~support.on_plane)
+    # an unavailable object is no crop, and a crop keeps only available points
+    available[labels == 0] = False
+    assert [int(labels[c][0]) for c in component_crops(scene, support, available, cfg)] == [1]
+    # the crops follow the random ones in the pool, with the next ids, and draw no random number
+    rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
+    plain = init_pool(scene, np.ones(len(scene), bool), 10, 0.05, "sphere", rng_a, 0, 7)
+    seeded = init_pool(scene, np.ones(len(scene), bool), 10, 0.05, "sphere", rng_b, 0, 7, crops=crops)
+    assert seeded.ids.tolist() == list(range(7, 19)) and rng_a.random() == rng_b.random()
+    for k in range(10):
+        assert np.array_equal(plain.support.row(k), seeded.support.row(k))
+    for j, c in enumerate(crops):
+        assert np.array_equal(seeded.support.row(10 + j), np.sort(c))
+
+
+def mesh_of_cylinder(centre, radius, height):
+    m = trimesh.creation.cylinder(radius=radius, height=height, sections=64)
+    m.apply_translation([centre[0], centre[1], height / 2])
+    return trimesh.Trimesh(*trimesh.remesh.subdivide_to_size(m.vertices, m.faces, 0.003))
+
+
+def test_completion_takes_the_attached_handle_but_not_the_table_or_the_neighbour():
+    rng = np.random.default_rng(1)
+    body, bar = cylinder_wall((0, 0, 0), 0.04, 0.1), handle((0, 0, 0), 0.04)
+    touching = cylinder_wall((0.115, 0, 0), 0.04, 0.1)     # the handle's tip touches this one
+    scene, labels = scene_of(table(rng), body, bar, touching)
+    cfg = SolverConfig(mask_completion=0.3, error_radius=0.15)
+    support = scene_support(scene, cfg)
+    mug, other = np.flatnonzero(labels == 0), np.flatnonzero(labels == 2)
+    # the output masks left the handle out; the reconstruction is the body alone (scale 0.1 m:
+    # the band is 3 cm, so it reaches the whole 3 cm handle and a sliver of the neighbour)
+    candidates = [dict(mask=mug.copy(), score=0.9, scale=0.1, prior_index=0,
+                       mesh=mesh_of_cylinder((0, 0), 0.04, 0.1)),
+                  dict(mask=other[::2].copy(), score=0.5, scale=0.1, prior_index=0,
+                       mesh=mesh_of_cylinder((0.115, 0), 0.04, 0.1))]
+    complete_masks(scene, support, candidates, [cfg], np.zeros(len(scene), bool))
+    got = candidates[0]["mask"]
+    assert set(np.flatnonzero(labels == 1)) <= set(got) and set(mug) <= set(got)
+    assert not np.isin(got, np.flatnonzero(labels == -1)).any()          # no table point
+    assert not np.isin(got, other[::2]).any()                            # nothing of the other's mask
+    assert np.isin(candidates[1]["mask"], other).all()                   # the other grew over its own points
+    assert len(candidates[1]["mask"]) > 0.9 * len(other)
+    # off: masks stay as they were; blocked points are never taken
+    off = [dict(c, mask=mug.copy()) for c in candidates[:1]]
+    complete_masks(scene, support, off, [cfg.replace(mask_completion=0.0)], np.zeros(len(scene), bool))
+    assert np.array_equal(off[0]["mask"], mug)
+    blocked = labels == 1
+    again = [dict(candidates[0], mask=mug.copy())]
+    complete_masks(scene, support, again, [cfg], blocked)
+    assert not np.isin(again[0]["mask"], np.flatnonzero(blocked)).any()
+
+
+def test_rejection_says_which_check_failed_and_by_how_much():
+    assert _outside("radial", 0.05, (0.03, 0.08), " m") == ""
+    assert _outside("radial", 0.092, (0.03, 0.08), " m") == "radial 0.092 m > 0.080"
+    assert _outside("height", 0.01, (0.015, 0.1), " m") == "height 0.010 m < 0.015"
+    assert _outside("tilt", float("nan"), (0, 35), " deg") == "tilt not finite"
+
+
+@pytest.mark.parametrize("bad, match", [({"component_seeds": 1}, "`component_seeds`: expected true or false"),
+                                        ({"component_link": 0.0}, "`component_link`"),
+                                        ({"mask_completion": -0.1}, "`mask_completion`"),
+                                        ({"support_planes": -1}, "`support_planes`")])
+def test_support_settings_are_checked(bad, match):
+    with pytest.raises(ValueError, match=match):
+        SolverConfig(**bad)
+    assert SolverConfig(support_plane_distance=0.006).scaled(10.0).support_plane_distance == pytest.approx(0.06)
