@@ -74,3 +74,31 @@ def test_explain_command_writes_the_fates(prior, tmp_path, capsys, monkeypatch):
     assert "| accepted |" in text and json.loads(text.strip().splitlines()[-1])["accepted"] == 3
     assert [o["fate"] for o in json.loads(out.read_text())["scenes"][0]["objects"]] == ["accepted"] * 3
     assert main(["explain", str(tmp_path / "missing.npz")]) == 2
+
+
+def _mask_quality():
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "tools" / "mask_quality.py"
+    spec = importlib.util.spec_from_file_location("mask_quality", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_mask_quality_matches_and_duplicates_by_hand():
+    mq = _mask_quality()
+    instance = np.array([0] * 10 + [1] * 10 + [-1] * 5)
+    a = np.zeros(25, bool)
+    a[:8] = True                       # 8 of object 0: IoU 0.8, recall 0.8, precision 1
+    b = np.zeros(25, bool)
+    b[10:20] = True
+    b[20:25] = True                    # all of object 1 and 5 background: IoU 10/15
+    c = np.zeros(25, bool)
+    c[2:6] = True                      # inside a: shares all of its 4 points with it
+    masks = np.array([a, b, c])
+    got = mq.object_matches(instance, masks)
+    assert got[0] == pytest.approx((0.8, 0.8, 1.0)) and got[1] == pytest.approx((10 / 15, 1.0, 10 / 15))
+    assert mq.duplicates(instance, masks) == (1, 1)   # (a, c) share c; a and c both lie on object 0
+    assert mq.duplicates(instance, masks[:2]) == (0, 0)

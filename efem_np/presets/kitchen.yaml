@@ -40,3 +40,5 @@ orientation_range: [0.0, 180.0]
 confidence_coverage_th: 0.4
 mesh_resolution: 128
 mesh_coarse: 32
+component_seeds: true        # not the authors': one extra proposal per object standing apart (solver/support.py)
+mask_completion: 0.3         # not the authors': masks grow over attached points this near the reconstruction
