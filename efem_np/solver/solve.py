@@ -166,8 +166,8 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
         ``"checks"`` (a rejection stage's pools before it drops the failures: ``extra["failed"]``
         says which check each proposal failed), ``"reject"`` (after a rejection stage) and
         ``"accept"`` (``accepted``: the episode's instances as dicts, with the proposal ``id`` each
-        came from, instead of `pools`). `pools` is a list with one `Pool` per prior, in scene indices (this solve's point
-        order). The callback must only read: it sees the solver's live state, and a random draw or
+        came from, instead of `pools`). `pools` is a list with one `Pool` per prior, in scene
+        indices (this solve's point order). The callback must only read: it sees the solver's live state, and a random draw or
         a change would alter the result.
 
     Returns
@@ -203,7 +203,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
         if key not in planes:
             planes[key] = _off_planes(scene.points, c)
         anchors_from.append(planes[key])
-    support = None
+    support = None   # one per scene: the first prior that uses it sets the plane and link settings
     if any(c.component_seeds or c.mask_completion > 0 for c in configs):
         with timer("support"):
             support = scene_support(scene, next(c for c in configs if c.component_seeds or c.mask_completion > 0))
