@@ -239,10 +239,11 @@ class SolverConfig:
                 bad(f.name, f"expected a number >= 0, got {v!r}")
         if not isinstance(self.component_seeds, bool):
             bad("component_seeds", f"expected true or false, got {self.component_seeds!r}")
-        for key in ("init_radius", "error_radius", "anchor_plane_distance", "support_plane_distance",
-                    "component_link"):
+        for key in ("init_radius", "error_radius", "anchor_plane_distance", "support_plane_distance"):
             if not getattr(self, key) > 0:
                 bad(key, f"expected a length > 0 (m), got {getattr(self, key)!r}")
+        if not self.component_link > 0:
+            bad("component_link", f"expected a number of point spacings > 0, got {self.component_link!r}")
         if isinstance(self.coarse_fraction, bool) or not isinstance(self.coarse_fraction, (int, float)) \
                 or not 0 < self.coarse_fraction <= 1:
             bad("coarse_fraction", f"expected a share in (0, 1], got {self.coarse_fraction!r}")
