@@ -327,7 +327,6 @@ def _cmd_segment(args) -> int:
 
     from .scannet import is_scannet_scan, scannet_files, scene_id_of
     from .segmentation import segment
-    from .solver.config import load_preset, parse_override
 
     start = time.perf_counter()
     if Path(args.scene).is_dir() and is_scannet_scan(args.scene):
@@ -355,8 +354,7 @@ def _cmd_segment(args) -> int:
         if png.suffix.lower() != ".png":
             raise ValueError(f"--png must be a .png file; got {args.png!r}")
         require("matplotlib", "viz", "--png")
-    overrides = dict(parse_override(text) for text in args.settings)
-    preset = load_preset(args.preset, overrides) if args.preset else (overrides or None)
+    preset = _preset_from_args(args)
     seg = segment(scene, priors=tuple(args.prior or ("mug",)), preset=preset, seed=args.seed,
                   progress=not args.quiet, up_axis=args.up_axis, max_points=args.max_points or None,
                   units=args.units)
@@ -384,6 +382,14 @@ def _cmd_segment(args) -> int:
         lines.append(f"picture {args.png}")
     print("\n".join(lines))
     return 0
+
+
+def _preset_from_args(args):
+    """The solver preset of --preset and --set: a loaded preset, the overrides alone, or None."""
+    from .solver.config import load_preset, parse_override
+
+    overrides = dict(parse_override(text) for text in args.settings)
+    return load_preset(args.preset, overrides) if args.preset else (overrides or None)
 
 
 def default_result_path(scene):
@@ -464,7 +470,6 @@ def _add_segment_many(subparsers) -> None:
 
 def _cmd_segment_many(args) -> int:
     from ._extras import require
-    from .solver.config import load_preset, parse_override
 
     require("distributed", "batch", "segment-many", shown="dask.distributed")
     if args.workers is not None and args.workers < 1:
@@ -475,8 +480,7 @@ def _cmd_segment_many(args) -> int:
         raise ValueError(f"--seed must be >= 0; got {args.seed}")
     from .batch import segment_many
 
-    overrides = dict(parse_override(text) for text in args.settings)
-    preset = load_preset(args.preset, overrides) if args.preset else (overrides or None)
+    preset = _preset_from_args(args)
     summary = segment_many(args.scenes, tuple(args.prior or ("mug",)), out_dir=args.out, client=args.scheduler,
                            n_workers=args.workers, threads_per_worker=args.threads_per_worker, preset=preset,
                            seed=args.seed, up_axis=args.up_axis, mesh_dir=args.mesh_dir, png=args.png,
@@ -645,13 +649,11 @@ def _cmd_explain(args) -> int:
 
     from .fates import FATES, explain, format_fates, summarise
     from .io import atomic_write
-    from .solver.config import load_preset, parse_override
 
     scenes = [_existing_file(s, "scene") for s in args.scenes]
     if args.seed < 0:
         raise ValueError(f"--seed must be >= 0; got {args.seed}")
-    overrides = dict(parse_override(text) for text in args.settings)
-    preset = load_preset(args.preset, overrides) if args.preset else (overrides or None)
+    preset = _preset_from_args(args)
     everything, rows = [], []
     for scene in scenes:
         _, fates = explain(scene, priors=tuple(args.prior or ("mug",)), preset=preset, seed=args.seed)

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["FATES", "ObjectFate", "FateRecorder", "explain", "summarise", "format_fates"]
+__all__ = ["FATES", "ObjectFate", "FateRecorder", "explain", "summarise", "format_fates", "best_match"]
 
 FATES = ("accepted", "poor mask", "never started", "died in phase 1", "drifted", "rejected",
          "removed in phase 2", "merged")
@@ -150,7 +150,8 @@ class FateRecorder:
             self.stages.append(_Stage(event, step, on, inliers, failed))
 
 
-def _best_match(gt: np.ndarray, masks: np.ndarray) -> tuple[float, float, float]:
+def best_match(gt: np.ndarray, masks) -> tuple[float, float, float]:
+    """(IoU, recall, precision) of the mask of highest IoU with the object `gt` ((N,) bool); zeros if none overlaps."""
     best = (0.0, 0.0, 0.0)
     for m in masks:
         inter = np.count_nonzero(m & gt)
@@ -235,7 +236,7 @@ def explain(scene, *, priors=("mug",), preset=None, seed=0, up_axis: str = "z", 
     fates = []
     for g in np.unique(instance[instance >= 0]):
         gt = instance == g
-        iou, recall, precision = _best_match(gt, seg.masks)
+        iou, recall, precision = best_match(gt, seg.masks)
         fate, detail, step, started = _fate_of(int(g), rec, min_size, configs[0].phase1_steps)
         if iou >= 0.5:
             fate, detail = "accepted", ""

@@ -19,21 +19,13 @@ import pathlib
 
 import numpy as np
 
+from efem_np.fates import best_match
 from efem_np.io import read_result, read_scene
 
 
 def object_matches(instance: np.ndarray, masks: np.ndarray) -> list:
     """(IoU, recall, precision) of the best instance for every object, by object id."""
-    out = []
-    for g in np.unique(instance[instance >= 0]):
-        gt = instance == g
-        best = (0.0, 0.0, 0.0)
-        for m in masks:
-            inter = np.count_nonzero(m & gt)
-            if inter and inter / np.count_nonzero(m | gt) > best[0]:
-                best = (inter / np.count_nonzero(m | gt), inter / np.count_nonzero(gt), inter / np.count_nonzero(m))
-        out.append(best)
-    return out
+    return [best_match(instance == g, masks) for g in np.unique(instance[instance >= 0])]
 
 
 def duplicates(instance: np.ndarray, masks: np.ndarray) -> tuple[int, int]:
