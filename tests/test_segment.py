@@ -320,3 +320,27 @@ def test_mask_completion_only_adds_points_of_the_object(prior, scene):
         assert not (a & ~b).any()                                  # nothing is taken away
         g = np.bincount(inst[a][inst[a] >= 0]).argmax()
         assert np.all(inst[b & ~a] == g)                           # what is added is the same sphere's
+
+
+@pytest.mark.parametrize("plane_weight", [True, False])
+def test_support_plane_points_take_e_step_weight_only_if_plane_weight(prior, scene, plane_weight):
+    from efem_np.solver.support import scene_support
+
+    pts, nrm, inst = scene
+    cfg = load_preset("mug", dict(FAST, plane_weight=plane_weight))
+    most = []
+
+    def watch(event, *, scene, episode, step, pools=None, accepted=None):
+        if event != "estep":
+            return
+        if not hasattr(watch, "on_plane"):
+            watch.on_plane = scene_support(scene, cfg).on_plane
+        most.append(max(p.weight[watch.on_plane[p.support.index]].max(initial=0.0) for p in pools))
+
+    out = efem_np.segment(pts, nrm, priors=(prior,), preset=dict(FAST, plane_weight=plane_weight), seed=0,
+                          callback=watch)
+    assert watch.on_plane.sum() > 1000                  # the floor under the spheres
+    assert (max(most) > 0) == plane_weight
+    assert len(out) == 3
+    for g in range(3):
+        assert max(iou(m, inst == g) for m in out.masks) > 0.8

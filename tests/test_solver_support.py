@@ -119,7 +119,8 @@ def test_rejection_says_which_check_failed_and_by_how_much():
 @pytest.mark.parametrize("bad, match", [({"component_seeds": 1}, "`component_seeds`: expected true or false"),
                                         ({"component_link": 0.0}, "`component_link`"),
                                         ({"mask_completion": -0.1}, "`mask_completion`"),
-                                        ({"support_planes": -1}, "`support_planes`")])
+                                        ({"support_planes": -1}, "`support_planes`"),
+                                        ({"plane_weight": "no"}, "`plane_weight`: expected true or false")])
 def test_support_settings_are_checked(bad, match):
     with pytest.raises(ValueError, match=match):
         SolverConfig(**bad)

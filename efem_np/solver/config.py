@@ -141,6 +141,13 @@ class SolverConfig:
         reconstructed surface, off the support planes and outside every other instance's mask.
         The prior's reconstruction misses thin parts (a handle), whose points then fall outside
         the |sdf| band of the output mask, yet they hang on to the object's points.
+    plane_weight : bool
+        Not in the authors' method (True: theirs): whether points on the support planes take E-step
+        weight. With False they take none: no M-step draws them, so the encoder only ever sees
+        points off the planes, and they count as no proposal's inliers. They can still fall in an
+        output mask's |sdf| band. A prior that explains part of a shelf board or box wall beside
+        an object otherwise feeds those points back to the encoder, which then fits object and
+        board together, shrinks, and loses the object.
     description : str
     """
 
@@ -195,6 +202,7 @@ class SolverConfig:
     component_link: float = 2.5
     component_seeds: bool = False
     mask_completion: float = 0.0
+    plane_weight: bool = True
     description: str = field(default="", compare=False)
 
     def __post_init__(self):
@@ -237,8 +245,9 @@ class SolverConfig:
             v = getattr(self, f.name)
             if f.type == "float" and (isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0):
                 bad(f.name, f"expected a number >= 0, got {v!r}")
-        if not isinstance(self.component_seeds, bool):
-            bad("component_seeds", f"expected true or false, got {self.component_seeds!r}")
+        for key in ("component_seeds", "plane_weight"):
+            if not isinstance(getattr(self, key), bool):
+                bad(key, f"expected true or false, got {getattr(self, key)!r}")
         for key in ("init_radius", "error_radius", "anchor_plane_distance", "support_plane_distance"):
             if not getattr(self, key) > 0:
                 bad(key, f"expected a length > 0 (m), got {getattr(self, key)!r}")

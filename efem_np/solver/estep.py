@@ -79,13 +79,16 @@ def stationary_score(pool: Pool, samples: np.ndarray, cfg: SolverConfig) -> np.n
 
 
 def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: SolverConfig, step: int,
-           unavailable: np.ndarray | None = None, *, last_step: int | None = None) -> Pool:
+           unavailable: np.ndarray | None = None, *, last_step: int | None = None,
+           weightless: np.ndarray | None = None) -> Pool:
     """The pool after the E-step of global `step`, for the new `latent` and M-step `samples`.
 
     The returned pool's support is the new neighbourhood, with W, sdf, deg, inlier counts and S1.
     In the first ``cfg.coarse_steps`` steps the neighbourhood holds only the scene's fixed subset
     of share ``cfg.coarse_fraction``, and the inlier counts are scaled to the whole scene; never in
-    `last_step`, the solve's final step, whose neighbourhoods make the output masks.
+    `last_step`, the solve's final step, whose neighbourhoods make the output masks. Scene points
+    marked in `weightless` (N,) stay in the neighbourhood with their SDF, but take W = 0 and are
+    nobody's inliers (``SolverConfig.plane_weight``).
     """
     coarse = step < cfg.coarse_steps and cfg.coarse_fraction < 1.0 and (last_step is None or step < last_step)
     exclude = unavailable
@@ -101,6 +104,9 @@ def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: So
         sdf, grad = np.zeros(0, np.float32), np.zeros((0, 3), np.float32)
     deg = normal_angle(scene.normals[nbr.index], grad).astype(np.float32)
     w, inlier = weights_from_errors(sdf, deg, cfg, step)
+    if weightless is not None:
+        off = weightless[nbr.index]
+        w[off], inlier[off] = 0.0, False
     inliers = np.bincount(nbr.owner(), inlier, minlength=len(pool))
     if coarse:
         inliers = np.rint(inliers / cfg.coarse_fraction)

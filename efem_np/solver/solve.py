@@ -126,7 +126,7 @@ def _codebook(prior) -> dict:
     return prepare_codebook(cb)
 
 
-def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_step) -> Pool:
+def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_step, weightless=None) -> Pool:
     with timer("encode"):
         latent = encode_pool(prior, scene.points, samples)
     # M-step samples that are one point drawn N_O times (a proposal that owns no point in the
@@ -138,7 +138,8 @@ def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_s
         if not len(pool):
             return dataclasses.replace(pool, latent=None, inliers=np.zeros(0, np.int64), s1=np.zeros(0))
     with timer("estep"):
-        return e_step(scene, prior, pool, latent, samples, cfg, step, unavailable, last_step=last_step)
+        return e_step(scene, prior, pool, latent, samples, cfg, step, unavailable, last_step=last_step,
+                      weightless=weightless)
 
 
 def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, progress: bool = False,
@@ -204,9 +205,11 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
             planes[key] = _off_planes(scene.points, c)
         anchors_from.append(planes[key])
     support = None   # one per scene: the first prior that uses it sets the plane and link settings
-    if any(c.component_seeds or c.mask_completion > 0 for c in configs):
+    uses_support = [c.component_seeds or c.mask_completion > 0 or not c.plane_weight for c in configs]
+    if any(uses_support):
         with timer("support"):
-            support = scene_support(scene, next(c for c in configs if c.component_seeds or c.mask_completion > 0))
+            support = scene_support(scene, configs[uses_support.index(True)])
+    weightless = [None if c.plane_weight else support.on_plane for c in configs]
     try:
         for episode in range(joint.episodes):
             unavailable = assigned.copy()
@@ -233,7 +236,8 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
                         continue
                     with timer("mstep"):
                         samples = sample_independent(pools[i], prior.n_points, cfg.background_omega, rng)
-                    pool = _estimate(scene, prior, pools[i], samples, cfg, step, unavailable, timer, last_step)
+                    pool = _estimate(scene, prior, pools[i], samples, cfg, step, unavailable, timer, last_step,
+                                     weightless[i])
                     pools[i] = pool
                     notify("estep", episode=episode, step=step, pools=list(pools))
                     with timer("removal"):
@@ -264,7 +268,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
                 for i, (prior, cfg) in enumerate(zip(priors, configs)):
                     if len(pools[i]):
                         pools[i] = _estimate(scene, prior, pools[i], samples[i], cfg, step, unavailable, timer,
-                                             last_step)
+                                             last_step, weightless[i])
                 notify("estep", episode=episode, step=step, pools=list(pools))
                 with timer("removal"):
                     pools = [p.take(remove_small(p, configs[i].min_proposal_size)) for i, p in enumerate(pools)]
