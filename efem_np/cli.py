@@ -202,6 +202,9 @@ def _add_train(subparsers) -> None:
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="set a number field of the training recipe (efem_np.train.loop.TrainConfig), e.g. "
                         "w_sign=1 or clean_iterations=2000; may be repeated")
+    p.add_argument("--views", type=int, nargs=2, metavar=("LO", "HI"),
+                   help="depth views per training example, drawn from LO to HI (default: the category's, mugs "
+                        "and kitchen 4 12, chairs 1 12); validation keeps the category's range")
     p.add_argument("--no-codebook", action="store_true", help="do not build the codebook into the weight file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_train)
@@ -266,6 +269,16 @@ def _cmd_train(args) -> int:
     if args.architecture is not None:
         extra["network"] = network_for(args.architecture, args.width_scale)
     extra.update(_train_overrides(args.set, TrainConfig))
+    if args.views is not None:
+        lo, hi = args.views
+        if not 1 <= lo <= hi:
+            raise ValueError(f"--views takes LO HI with 1 <= LO <= HI; got {lo} {hi}")
+        from .train.augment import AugmentConfig
+
+        n_points = (extra.get("network") or network_for(args.category, args.width_scale)).n_points
+        own = AugmentConfig.for_category(args.category, n_points=n_points)
+        extra["augment"] = own.replace(view_range=(lo, hi))
+        extra["val_view_range"] = own.view_range
     cfg = TrainConfig.for_category(args.category, iterations=args.iterations, width_scale=args.width_scale,
                                    recipe=args.recipe, **extra, batch_size=args.batch, lr=args.lr, seed=args.seed,
                                    codebook=not args.no_codebook)

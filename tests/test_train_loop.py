@@ -23,8 +23,8 @@ from efem_np.nn.params import random_parameters  # noqa: E402
 from efem_np.nn.weights import load_weights, save_weights  # noqa: E402
 from efem_np.train.augment import AugmentConfig, _ball_removal, make_sample, random_rotation  # noqa: E402
 from efem_np.train.export import export_numpy  # noqa: E402
-from efem_np.train.loop import (TrainConfig, _batch, _ShapeStream, export_checkpoint, load_checkpoint,  # noqa: E402
-                                network_for, train)
+from efem_np.train.loop import (TrainConfig, _batch, _ShapeStream, _val_inputs, export_checkpoint,  # noqa: E402
+                                load_checkpoint, network_for, train)
 from efem_np.train.model import InnerDecoder, ShapePriorNet, sdf_loss_terms  # noqa: E402
 
 TINY = NetworkConfig(feat_dims=(8, 8, 16, 16, 32, 32, 64), down_sample_factors=(2, 2, 2), num_knn=8, c_dim=32,
@@ -497,7 +497,7 @@ def test_cli_train_bad_arguments(capsys, tmp_path):
     capsys.readouterr()
     for bad, said in ((["--set", "w_bogus=1"], "FIELD one of"), (["--set", "w_sign"], "FIELD=VALUE"),
                       (["--set", "clean_iterations=1.5"], "clean_iterations must be an integer"),
-                      (["--set", "w_sign=-1"], "w_sign")):
+                      (["--set", "w_sign=-1"], "w_sign"), (["--views", "0", "3"], "--views takes LO HI")):
         assert cli.main(args + bad) == 2, bad
         err = capsys.readouterr().err
         assert said in err and err.count("\n") == 1 and "Traceback" not in err, err
@@ -548,10 +548,12 @@ def test_cli_train_end_to_end_on_a_shape_cache(tmp_path, capsys):
     out = tmp_path / "mug.npz"
     code = cli.main(["train", "--category", "mug", "--cache", str(tmp_path / "train"), "--val-cache",
                      str(tmp_path / "val"), "--out", str(out), "--iterations", "2", "--batch", "2",
-                     "--width-scale", "0.25", "--threads", "1", "--quiet"])
+                     "--width-scale", "0.25", "--threads", "1", "--quiet", "--views", "1", "2"])
     text = capsys.readouterr()
     assert code == 0, text.err
     assert "wrote" in text.out and out.exists() and (tmp_path / "mug.train" / "checkpoint.pt").exists()
+    saved = load_checkpoint(tmp_path / "mug.train" / "checkpoint.pt")["train_config"]
+    assert saved["augment"]["view_range"] == [1, 2] and saved["val_view_range"] == [4, 12]
     weights = load_weights(out)
     card = weights.training_card
     assert card["iterations"] == 2 and card["data"]["n_train_shapes"] == 2
@@ -723,6 +725,19 @@ def test_consistency_pairs_draw_each_shape_twice_with_other_views(caches):
         tiny_cfg(batch_size=1, w_consistency=1.0)
 
 
+def test_validation_views_follow_val_view_range(caches):
+    _, val_cache = caches
+    shapes = val_cache.items
+    one_view = _val_inputs(shapes, tiny_cfg(val_view_range=(1, 1)))
+    own = _val_inputs(shapes, tiny_cfg())
+    assert _val_inputs(shapes, tiny_cfg(val_view_range=tiny_cfg().augment.view_range))[0][0].tobytes() == \
+        own[0][0].tobytes()
+    assert one_view[0][0].tobytes() != own[0][0].tobytes()
+    for bad in ((3, 2), (0, 4), (1,)):
+        with pytest.raises(ValueError, match="val_view_range"):
+            tiny_cfg(val_view_range=bad)
+
+
 def test_clean_iterations_turn_augmentation_off_then_on(caches):
     train_cache, _ = caches
     shapes = train_cache.items
@@ -791,7 +806,10 @@ def test_convergence_variants_are_valid_recipes_that_differ_only_in_their_lever(
         cfg = bc.variant_config(name, 1500).to_dict()
         changed = {k for k in cfg if cfg[k] != base[k]}
         if name == "wall-band":
-            assert changed == {"augment"} and cfg["augment"]["near_band"] == 0.02
+            assert changed == {"augment", "val_view_range"} and cfg["augment"]["near_band"] == 0.02
+        elif name == "few-views":
+            assert changed == {"augment", "val_view_range"} and cfg["augment"]["view_range"] == [1, 12]
+            assert cfg["val_view_range"] == [4, 12]
         elif name in ("pe", "gain"):
             assert changed == set()  # a network change, which run_prior makes in torch
         else:

@@ -58,6 +58,7 @@ VARIANTS = {
     "clean-first": {"clean_iterations": "half"},
     "lr1e-3": {"lr": 1e-3},
     "no-augment": {"clean_iterations": "all"},
+    "few-views": {"view_range": (1, 12)},
     "pe": {"pe_freqs": 6},
     "gain": {"input_gain": True},
 }
@@ -74,10 +75,12 @@ def variant_config(name: str, iterations: int, *, category: str = "mug", width_s
     fields = {"lr": lr, **fields}
     fields.pop("pe_freqs", None)  # a network change, made by `run_prior` (the NumPy network has no PE yet)
     fields.pop("input_gain", None)  # likewise (it would fold into fc_in at export)
-    if "near_band" in fields:
+    augment = {k: fields.pop(k) for k in ("near_band", "view_range") if k in fields}
+    if augment:
         network = network_for(category, width_scale)
-        fields["augment"] = AugmentConfig.for_category(category, n_points=network.n_points,
-                                                       near_band=fields.pop("near_band"))
+        fields["augment"] = AugmentConfig.for_category(category, n_points=network.n_points, **augment)
+        # validation keeps the category's own view counts, so that IoUs compare across variants
+        fields["val_view_range"] = AugmentConfig.for_category(category).view_range
     cfg = TrainConfig.for_category(category, iterations=iterations, width_scale=width_scale, recipe="cpu",
                                    batch_size=batch, **fields)
     return cfg.replace(val_every=val_every, checkpoint_every=val_every)

@@ -81,8 +81,8 @@ _CATEGORY_NAMES = {"mug": ["mug"], "kitchen": ["bottle", "bowl", "can", "mug"], 
 CPU_RECIPE = {"init_scale": 1.0, "normalize_decoder_inputs": True, "zero_center_head": True, "w_scale": 0.01}
 
 # TrainConfig fields that may change when resuming (they do not change what an iteration computes).
-_RESUMABLE = {"iterations", "val_every", "val_points", "val_max_shapes", "checkpoint_every", "log_every",
-              "codebook", "codebook_points", "categories", "up_axis"}
+_RESUMABLE = {"iterations", "val_every", "val_points", "val_max_shapes", "val_view_range", "checkpoint_every",
+              "log_every", "codebook", "codebook_points", "categories", "up_axis"}
 
 
 def network_for(category: str, width_scale: float = 1.0) -> NetworkConfig:
@@ -154,6 +154,10 @@ class TrainConfig:
         The first this many uniform samples of each held-out shape give its IoU.
     val_max_shapes : int, optional
         Validate on the first this many held-out shapes only.
+    val_view_range : (int, int), optional
+        Depth views per validation input (default: ``augment.view_range``). A run that trains on
+        other view counts than the category's own keeps the category's here, so that its
+        validation IoU compares with other runs'.
     balanced_classes : bool
         With shapes of several classes (names ``<class>/<shape>``, as `ShapeCache` names them),
         draw classes equally often, as the authors' kitchen prior (``balanced_class``).
@@ -216,6 +220,7 @@ class TrainConfig:
     val_every: int = 1000
     val_points: int = 10_000
     val_max_shapes: int | None = None
+    val_view_range: tuple | None = None
     checkpoint_every: int = 1000
     log_every: int = 10
     balanced_classes: bool = True
@@ -242,6 +247,8 @@ class TrainConfig:
         object.__setattr__(self, "lr_milestones", tuple(int(m) for m in self.lr_milestones))
         if self.categories is not None:
             object.__setattr__(self, "categories", tuple(str(c) for c in self.categories))
+        if self.val_view_range is not None:
+            object.__setattr__(self, "val_view_range", tuple(int(v) for v in self.val_view_range))
         self.validate()
 
     def validate(self) -> None:
@@ -271,6 +278,10 @@ class TrainConfig:
             bad(f"`init_scale` must be > 0 or None, got {self.init_scale}")
         if self.up_axis not in ("x", "y", "z"):
             bad(f"`up_axis` must be 'x', 'y' or 'z', got {self.up_axis!r}")
+        if self.val_view_range is not None:
+            lo, hi = self.val_view_range if len(self.val_view_range) == 2 else (0, -1)
+            if not 1 <= lo <= hi:
+                bad(f"`val_view_range` must be (lo, hi) with 1 <= lo <= hi, got {self.val_view_range}")
 
     # -- presets and (de)serialisation ------------------------------------------------------------
     @classmethod
@@ -455,10 +466,11 @@ def _extra_losses(out: dict, sdf_gt: torch.Tensor, cfg: TrainConfig) -> dict:
 
 def _val_inputs(shapes, cfg: TrainConfig):
     """Fixed validation examples: inputs (no augmentation) and the first `val_points` uniform samples."""
+    aug = cfg.augment if cfg.val_view_range is None else cfg.augment.replace(view_range=cfg.val_view_range)
     out = []
     for i, shape in enumerate(shapes):
         rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 3, i]))
-        sample = make_sample(shape, rng, cfg.augment, augment=False)
+        sample = make_sample(shape, rng, aug, augment=False)
         uni = np.asarray(shape["uniform"])[:cfg.val_points]
         out.append((sample["points"], uni[:, :3].astype(np.float32), uni[:, 3].astype(np.float32)))
     return out
