@@ -69,3 +69,8 @@ def test_three_upright_mugs_are_found():
     seg = efem_np.segment(points, normals, priors=("mug",), seed=0)
     assert ap50(instance, seg.masks, seg.scores) == 1.0, seg
     assert set(seg.categories) == {"mug"}
+    # no duplicates: no two instances share more than half of the smaller one's points
+    sizes = seg.masks.sum(axis=1)
+    for i in range(len(seg)):
+        for j in range(i + 1, len(seg)):
+            assert np.count_nonzero(seg.masks[i] & seg.masks[j]) <= 0.5 * min(sizes[i], sizes[j]), (i, j)

@@ -307,8 +307,9 @@ def test_pose_from_codebook_recovers_a_similarity(tmp_path):
 def test_every_shipped_preset_loads_and_mirrors_the_reference():
     assert {"mug", "mug_synthetic", "kitchen", "chair", "chair_synthetic", "chair_scannet"} <= set(preset_names())
     mug = load_preset("mug")
-    assert mug.init_count == (400,) and mug.init_radius == 0.07 and mug.error_radius == 0.11
-    assert mug.sdf_th == (0.1, 0.07) and mug.scale_radial == (0.03, 0.08)
+    assert mug.init_count == (400,) and mug.init_radius == 0.07 and mug.sdf_th == (0.1, 0.07)
+    # not the authors' (0.11 m, radial 0.03-0.08 m): mugs up to 18 cm across with the handle
+    assert mug.error_radius == 0.14 and mug.scale_radial == (0.03, 0.13)
     assert load_preset("mug_synthetic").sdf_th == (0.1, 0.1)
     scannet = load_preset("chair_scannet")
     assert scannet.init_crop == "cylinder" and scannet.episodes == 3 and scannet.orientation_range == (0, 35)
@@ -351,7 +352,7 @@ def test_unknown_preset_name_lists_the_shipped_ones():
 
 def test_scaled_config_scales_lengths_only():
     cfg = load_preset("mug").scaled(2.0)
-    assert cfg.init_radius == 0.14 and cfg.error_radius == 0.22 and cfg.scale_height == (0.03, 0.2)
+    assert cfg.init_radius == 0.14 and cfg.error_radius == 0.28 and cfg.scale_height == (0.03, 0.2)
     assert cfg.sdf_th == (0.1, 0.07) and cfg.coverage_sdf_th == 0.03
 
 

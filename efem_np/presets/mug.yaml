@@ -7,7 +7,8 @@ episodes: 1
 init_count: [400]
 init_radius: 0.07            # (m)
 init_crop: sphere
-error_radius: 0.11           # (m) E-step neighbourhood radius around the proposal centre
+error_radius: 0.14           # (m) E-step neighbourhood radius around the proposal centre (authors: 0.11,
+                             #     which cannot hold a mug 18 cm across with its handle)
 background_omega: 1.0e-4
 joint_omega: 1.0e-4
 schedule_end_step: 10
@@ -34,7 +35,7 @@ retrieval_inlier_th: 0.04
 retrieval_k: [10, 3, 3]      # candidates from z_inv, PCA projection, both
 n_store: 5000
 icp_iterations: 3
-scale_radial: [0.03, 0.08]   # (m) radius about the up axis
+scale_radial: [0.03, 0.13]   # (m) radius about the up axis (authors: 0.08, which rejects mugs wider than 16 cm)
 scale_height: [0.015, 0.1]   # (m) half height along the up axis
 orientation_range: [0.0, 180.0]
 confidence_coverage_th: 0.4
