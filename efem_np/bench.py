@@ -60,6 +60,7 @@ from __future__ import annotations
 
 import datetime
 import fnmatch
+import hashlib
 import json
 import math
 import os
@@ -448,6 +449,17 @@ def _dev_record(path: pathlib.Path) -> dict:
         return {"status": "failed", "error": _error_text(exc), "skipped": True}
 
 
+def _settings_digest(preset, prior_spec, category) -> str:
+    """sha1 of the solver settings EFEM runs a set with: a shipped preset edited since a record was
+    made changes it, so that record's scenes are solved again."""
+    from .solver.config import load_preset, preset_names
+
+    shipped = set(preset_names())
+    default = next((c for c in (prior_spec, category) if c in shipped), "mug")
+    settings = load_preset(preset, default=default).to_dict()
+    return hashlib.sha1(json.dumps(_normal(settings), sort_keys=True).encode()).hexdigest()
+
+
 def _run_job(job: dict, key: dict, record_path: pathlib.Path, timeout) -> dict:
     """Run one (scene, method) job in a fresh process, unless its record matches `key`; returns the record."""
     old = _read_json(record_path)
@@ -720,7 +732,8 @@ def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, 
                     if method == "efem":
                         job.update(prior=str(prior_info[bset.category][1]), preset=preset, seed=seed)
                         key = {"version": _RECORD_VERSION, "prior": spec_name, "prior_sha256": sha,
-                               "preset": preset, "seed": seed, "scene_sha1": srec["sha1"]}
+                               "preset": preset, "settings": _settings_digest(preset, spec_name, bset.category),
+                               "seed": seed, "scene_sha1": srec["sha1"]}
                     else:
                         from .baseline import DBSCANConfig
 

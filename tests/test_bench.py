@@ -282,3 +282,12 @@ def test_worker_peak_memory_is_its_own_not_the_parents():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     del ballast
     assert 1 < float(out) < 200
+
+
+def test_records_follow_the_effective_solver_settings():
+    # a shipped preset edited after a record was made must not reuse that record
+    digest = bench._settings_digest
+    mug = digest(None, "mug", "mug")
+    assert mug == digest({}, "mug", "mug") == digest(None, "runs/other.npz", "mug")
+    assert mug != digest({"error_radius": 0.2}, "mug", "mug")
+    assert mug != digest(None, "kitchen", "kitchen") == digest(None, "kitchen", "bowl")
