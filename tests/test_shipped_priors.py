@@ -13,7 +13,7 @@ PRIORS = shipped_priors()
 # Minimum occupancy IoU of one held-out generated shape reconstructed from 4 depth views. Set
 # below what each shipped prior measured (weights/TRAINING.md), so a broken prior or a broken
 # inference path fails while retraining noise does not.
-MIN_IOU = {"mug": 0.15, "kitchen": 0.15, "chair": 0.15}
+MIN_IOU = {"mug": 0.40, "kitchen": 0.15, "chair": 0.15}
 
 
 @pytest.mark.parametrize("name", PRIORS)
@@ -73,3 +73,19 @@ def test_encode_takes_a_whole_fused_scan():
     np.testing.assert_array_equal(prior.encode(scan, seed=5).z_so3, prior.encode(scan, seed=5).z_so3)
     with pytest.raises(ValueError, match=r"`points` must hold at least 512 points.*got 100"):
         prior.encode(scan[:100])
+
+
+@pytest.mark.skipif("mug" not in PRIORS, reason="no shipped mug prior")
+def test_mug_prior_sizes_mugs_seen_from_one_side():
+    # One camera sees one side of a mug. The prior trained on 4-12 views guessed such mugs about
+    # 25 % too small (median 0.75 of the true scale on these six), and EM then shrank the fit
+    # until it died; the shipped one is trained on 1-12 views (weights/TRAINING.md).
+    prior = load_prior("mug")
+    scales = []
+    for seed in range(3_000_000, 3_000_006):
+        mesh = normalize_mesh(shapes.generate("mug", seed))[0]
+        rng = np.random.default_rng(1)
+        pts = np.concatenate(render_depth_views(mesh, 1, elevation_range=(0, 10), rng=rng))
+        pts = pts[rng.integers(0, len(pts), prior.n_points)]
+        scales.append(float(np.asarray(prior.encode(pts).scale).reshape(-1)[0]))
+    assert np.median(scales) >= 0.85, np.round(scales, 3)
