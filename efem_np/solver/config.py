@@ -145,9 +145,8 @@ class SolverConfig:
         Not in the authors' method (True: theirs): whether points on the support planes take E-step
         weight. With False they take none: no M-step draws them, so the encoder only ever sees
         points off the planes, and they count as no proposal's inliers. They can still fall in an
-        output mask's |sdf| band. A prior that explains part of a shelf board or box wall beside
-        an object otherwise feeds those points back to the encoder, which then fits object and
-        board together, shrinks, and loses the object.
+        output mask's |sdf| band. Meant for scenes where a prior would explain part of a box wall
+        or shelf board beside an object and feed it back to the encoder; no preset uses it yet.
     description : str
     """
 
