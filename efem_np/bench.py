@@ -719,6 +719,7 @@ def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, 
             for method in methods:
                 spec_name, _, sha, note = (None, None, None, "") if method != "efem" else prior_info[bset.category]
                 label = _LABELS[method] + (f" ({spec_name})" if method == "efem" and spec_name else "")
+                settings = _settings_digest(preset, spec_name, bset.category) if method == "efem" else None
                 mrecs = []
                 for path, srec in zip(paths, scene_recs):
                     bar.set_postfix_str(f"{bset.source}/{bset.name} {path.stem} {method}", refresh=False)
@@ -732,7 +733,7 @@ def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, 
                     if method == "efem":
                         job.update(prior=str(prior_info[bset.category][1]), preset=preset, seed=seed)
                         key = {"version": _RECORD_VERSION, "prior": spec_name, "prior_sha256": sha,
-                               "preset": preset, "settings": _settings_digest(preset, spec_name, bset.category),
+                               "preset": preset, "settings": settings,
                                "seed": seed, "scene_sha1": srec["sha1"]}
                     else:
                         from .baseline import DBSCANConfig

@@ -327,7 +327,8 @@ def test_support_plane_points_take_e_step_weight_only_if_plane_weight(prior, sce
     from efem_np.solver.support import scene_support
 
     pts, nrm, inst = scene
-    cfg = load_preset("mug", dict(FAST, plane_weight=plane_weight))
+    preset = dict(FAST, plane_weight=plane_weight)
+    cfg = load_preset("mug", preset)
     most = []
 
     def watch(event, *, scene, episode, step, pools=None, accepted=None):
@@ -337,8 +338,7 @@ def test_support_plane_points_take_e_step_weight_only_if_plane_weight(prior, sce
             watch.on_plane = scene_support(scene, cfg).on_plane
         most.append(max(p.weight[watch.on_plane[p.support.index]].max(initial=0.0) for p in pools))
 
-    out = efem_np.segment(pts, nrm, priors=(prior,), preset=dict(FAST, plane_weight=plane_weight), seed=0,
-                          callback=watch)
+    out = efem_np.segment(pts, nrm, priors=(prior,), preset=preset, seed=0, callback=watch)
     assert watch.on_plane.sum() > 1000                  # the floor under the spheres
     assert (max(most) > 0) == plane_weight
     assert len(out) == 3

@@ -28,15 +28,19 @@ def test_shipped_prior_loads_and_runs(name):
     assert np.isfinite(d).all() and np.isfinite(g).all()
 
 
+def _views_input(prior, mesh, n_views, rng, **camera):
+    """`prior.n_points` points resampled from `n_views` virtual depth views of `mesh`."""
+    pts = np.concatenate(render_depth_views(mesh, n_views, rng=rng, **camera))
+    return pts[rng.integers(0, len(pts), prior.n_points)]
+
+
 @pytest.mark.parametrize("name", [p for p in PRIORS if p in MIN_IOU])
 def test_shipped_prior_reconstructs_a_held_out_shape(name):
     prior = load_prior(name)
     category = prior.categories[0] if name != "kitchen" else "mug"
     mesh = normalize_mesh(shapes.generate(category, 3_000_000))[0]
     rng = np.random.default_rng(1)
-    pts = np.concatenate(render_depth_views(mesh, 4, rng=rng))
-    pts = pts[rng.integers(0, len(pts), prior.n_points)]
-    lat = prior.encode(pts)
+    lat = prior.encode(_views_input(prior, mesh, 4, rng))
     q = rng.uniform(-0.55, 0.55, size=(20_000, 3))
     truth = MeshSDF(mesh).signed_distance(q) <= 0
     pred = prior.sdf(lat, q) <= 0
@@ -84,8 +88,6 @@ def test_mug_prior_sizes_mugs_seen_from_one_side():
     scales = []
     for seed in range(3_000_000, 3_000_006):
         mesh = normalize_mesh(shapes.generate("mug", seed))[0]
-        rng = np.random.default_rng(1)
-        pts = np.concatenate(render_depth_views(mesh, 1, elevation_range=(0, 10), rng=rng))
-        pts = pts[rng.integers(0, len(pts), prior.n_points)]
+        pts = _views_input(prior, mesh, 1, np.random.default_rng(1), elevation_range=(0, 10))
         scales.append(float(np.asarray(prior.encode(pts).scale).reshape(-1)[0]))
     assert np.median(scales) >= 0.85, np.round(scales, 3)
