@@ -76,6 +76,8 @@ class Segmentation:
     timings : dict of str → seconds
         Time per solver stage (and ``prepare``: validation and normals; ``total``).
     active_counts : list of (step, [active proposals per prior])
+    step_profile : list of dict
+        The decoder's work and the seconds of every E-step (`efem_np.solver.SolverResult`).
     notes : list of str
         What `segment` assumed or changed about the input, one sentence each (normals estimated,
         scene downsampled); the command line prints them on stderr.
@@ -83,7 +85,7 @@ class Segmentation:
 
     def __init__(self, *, labels, masks, scores, categories, rotations, translations, scales, bbox_extents,
                  stationarity=None, coverage=None, points=None, meshes=None, timings=None, active_counts=None,
-                 notes=None):
+                 step_profile=None, notes=None):
         k = len(scores)
         self.labels = np.asarray(labels, dtype=np.int32)
         self.masks = np.asarray(masks, dtype=bool).reshape(k, len(self.labels))
@@ -99,6 +101,7 @@ class Segmentation:
         self._meshes = meshes
         self.timings = dict(timings or {})
         self.active_counts = list(active_counts or [])
+        self.step_profile = list(step_profile or [])
         self.notes = list(notes or [])
 
     def __len__(self) -> int:
@@ -573,4 +576,5 @@ def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress
                         rotations=result.rotations[rank], translations=result.translations[rank] * to_input,
                         scales=result.scales[rank] * to_input, bbox_extents=result.bbox_extents[rank] * to_input,
                         stationarity=result.s1[rank], coverage=result.coverage[rank], points=raw_points,
-                        meshes=meshes, timings=timings, active_counts=result.active_counts, notes=notes)
+                        meshes=meshes, timings=timings, active_counts=result.active_counts,
+                        step_profile=result.step_profile, notes=notes)

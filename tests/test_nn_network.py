@@ -126,6 +126,31 @@ def test_packed_layout_and_chunks_agree_with_dense():
         np.testing.assert_allclose(grad[offsets[b]:offsets[b + 1]], g_b[0], rtol=1e-12, atol=1e-14)
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_gradient_band_computes_only_inside_and_changes_nothing_there(dtype):
+    cfg = SMALL
+    p = random_parameters(cfg, seed=5, dtype=np.float64)
+    rng = np.random.default_rng(11)
+    lat = _latent(cfg, rng, 3, dtype)
+    sizes = [300, 0, 700]
+    x = (np.repeat(lat.center, sizes, axis=0) + rng.normal(size=(sum(sizes), 3)) * 0.2).astype(dtype)
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    dec = Decoder(p, cfg, dtype, chunk=128)
+    sdf, grad = dec.sdf_and_grad(lat, x, offsets)
+    band = float(np.quantile(np.abs(sdf), 0.4))
+    sdf_b, grad_b = dec.sdf_and_grad(lat, x, offsets, band=band)
+    inside = np.abs(sdf) <= band
+    assert 0.2 < inside.mean() < 0.6
+    np.testing.assert_array_equal(sdf_b, sdf)
+    tol = 1e-5 if dtype == np.float32 else 1e-12
+    np.testing.assert_allclose(grad_b[inside], grad[inside], rtol=tol, atol=tol * np.abs(grad).max())
+    assert np.isnan(grad_b[~inside]).all()
+    # a band that holds every query is the plain call
+    np.testing.assert_array_equal(dec.sdf_and_grad(lat, x, offsets, band=np.inf)[1], grad)
+    with pytest.raises(ValueError, match="band"):
+        dec.sdf_and_grad(lat, x, offsets, band=-1.0)
+
+
 def test_bad_inputs_name_the_argument():
     cfg = SMALL
     p = random_parameters(cfg)

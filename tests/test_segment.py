@@ -344,3 +344,20 @@ def test_support_plane_points_take_e_step_weight_only_if_plane_weight(prior, sce
     assert len(out) == 3
     for g in range(3):
         assert max(iou(m, inst == g) for m in out.masks) > 0.8
+
+
+def test_gradient_band_changes_nothing_and_the_profile_counts_the_work(prior, scene, seg):
+    pts, nrm, _ = scene
+    band = efem_np.segment(pts, nrm, priors=(prior,), preset=dict(FAST, gradient_band=True), seed=0)
+    assert np.array_equal(band.masks, seg.masks)
+    np.testing.assert_allclose(band.scores, seg.scores, rtol=1e-6)
+    cfg = load_preset("mug", FAST)
+    assert len(seg.step_profile) == cfg.phase1_steps + cfg.phase2_steps == len(band.step_profile)
+    for plain, banded in zip(seg.step_profile, band.step_profile):
+        assert plain["step"] == banded["step"] and plain["proposals"] == banded["proposals"]
+        assert plain["queries"] == banded["queries"] and plain["in_band"] == banded["in_band"]
+        assert plain["weighted"] <= plain["in_band"] <= plain["queries"]
+        assert plain["gradients"] == plain["queries"] and banded["gradients"] == banded["in_band"]
+        assert plain["estep_s"] > 0 and plain["encode_s"] > 0
+    assert sum(p["in_band"] for p in seg.step_profile) < 0.9 * sum(p["queries"] for p in seg.step_profile)
+    assert seg.step_profile[0]["proposals"] == 60 + 3     # the random crops and one seed per sphere

@@ -10,9 +10,12 @@ by it. Its SDF is meaningless, so proposal counts after the first removals say n
 with few steps to measure what one step costs at the preset's full proposal count (the dominant
 cost of the authors' loop) until a trained prior ships.
 
-Prints one markdown table per scene: seconds per phase (prepare = validation and normals, init,
-mstep, encode, estep, removal, reject, accept, total), active proposals per step, points, and the
-machine (cores, EFEM_NP_THREADS). ``--repeats`` reports the median.
+Prints per scene a markdown table of seconds per phase (prepare = validation and normals, init,
+mstep, encode, estep, removal, reject, accept, total), then a profile of every EM step (last
+repeat): proposals entering it, the decoder's queries (neighbourhood points), how many of them
+lie in the |sdf| band where the normal angle matters, how many got a gradient, how many carry a
+weight above e^-100 (within both thresholds), and the seconds of its encoder and E-step; then the
+points and the machine (cores, EFEM_NP_THREADS). ``--repeats`` reports the median.
 """
 
 from __future__ import annotations
@@ -33,6 +36,29 @@ import efem_np  # noqa: E402
 from efem_np.solver.config import parse_override  # noqa: E402
 
 PHASES = ("prepare", "init", "mstep", "encode", "estep", "removal", "reject", "accept", "total")
+PROFILE = ("proposals", "queries", "in_band", "gradients", "weighted", "encode_s", "estep_s")
+
+
+def step_table(profile) -> tuple[list[str], list[dict]]:
+    """Markdown lines and rows of the per-step profile, the priors of a step summed."""
+    rows = {}
+    for entry in profile:
+        row = rows.setdefault((entry["episode"], entry["step"]), dict.fromkeys(PROFILE, 0))
+        for key in PROFILE:
+            row[key] += entry[key]
+    total = {key: sum(r[key] for r in rows.values()) for key in PROFILE}
+    lines = ["| episode | step | " + " | ".join(PROFILE) + " | share in band | share weighted |",
+             "|" + "---|" * (len(PROFILE) + 4)]
+
+    def cells(r):
+        q = max(r["queries"], 1)
+        return (" | ".join(f"{r[k]:.2f}" if k.endswith("_s") else f"{r[k]:,}" for k in PROFILE)
+                + f" | {r['in_band'] / q:.3f} | {r['weighted'] / q:.3f}")
+
+    for (episode, step), r in sorted(rows.items()):
+        lines.append(f"| {episode} | {step} | {cells(r)} |")
+    lines.append(f"| all | | {cells(total)} |")
+    return lines, [dict(episode=e, step=s, **r) for (e, s), r in sorted(rows.items())]
 
 
 def random_prior(width: float, folder: Path):
@@ -113,8 +139,10 @@ def main(argv=None) -> int:
         print("| " + " | ".join(f"{med[p]:.2f}" for p in PHASES) + " |\n")
         if counts:
             print("active proposals per step: " + ", ".join(f"{s}:{sum(c)}" for s, c in counts) + "\n")
+        lines, steps = step_table(runs[-1].step_profile)
+        print("\n".join(lines) + "\n")
         report.append({"scene": str(scene), "points": len(runs[-1].labels), "instances": len(runs[-1]),
-                       "seconds": med, "active": counts})
+                       "seconds": med, "active": counts, "steps": steps})
     if args.json:
         Path(args.json).write_text(json.dumps({"prior": label, "overrides": overrides, "scenes": report}, indent=1))
     tmp.cleanup()

@@ -102,18 +102,25 @@ class Decoder:
         """
         return self._run(latent, x, offsets, grad=False)[0]
 
-    def sdf_and_grad(self, latent: Latent, x: np.ndarray, offsets: np.ndarray | None = None):
+    def sdf_and_grad(self, latent: Latent, x: np.ndarray, offsets: np.ndarray | None = None,
+                     band: float | None = None):
         """Signed distance and its exact gradient ∂sdf/∂x (world frame), same layouts as `sdf`.
+
+        With `band`, the gradient is computed only where |sdf| ≤ `band` and is NaN elsewhere: the
+        reverse pass, about half of the cost, then runs on those queries alone. The SDF and the
+        gradients that are computed are the same as without it.
 
         Returns
         -------
         sdf : (B, M) or (T,)
         grad : (B, M, 3) or (T, 3)
         """
-        return self._run(latent, x, offsets, grad=True)
+        if band is not None and not band >= 0:
+            raise ValueError(f"The parameter `band` must be a number >= 0 or None; got {band!r}")
+        return self._run(latent, x, offsets, grad=True, band=band)
 
     # -- implementation ----------------------------------------------------------------------------
-    def _run(self, latent, x, offsets, grad):
+    def _run(self, latent, x, offsets, grad, band=None):
         x = np.asarray(x)
         b_count = len(latent)
         if offsets is None:
@@ -150,14 +157,19 @@ class Decoder:
             if not grad:
                 sdf[rows] = self._mlp(h0, grad=False)
                 return
-            sdf[rows], g_h0 = self._mlp(h0, grad=True)
+            sdf[rows], g_h0, keep = self._mlp(h0, grad=True, band=band)
+            g_rows = rows
+            if keep is not None:
+                g[rows.start + np.flatnonzero(~keep)] = np.nan
+                g_rows = rows.start + np.flatnonzero(keep)
+                own, q, norm = own[keep], q[keep], norm[keep]
             # Back through the first layer: q·A, ‖q‖·w_len, then q = (x − t)/s.
             gq = np.empty_like(q)
             for b, seg in _segments(own):
                 gq[seg] = g_h0[seg] @ a_all[b].T
             unit = q / np.maximum(norm, np.finfo(self.dtype).tiny)[:, None]
             gq += (g_h0 @ self._w_len)[:, None] * unit
-            g[rows] = gq * inv_scale[own, None]
+            g[g_rows] = gq * inv_scale[own, None]
 
         # Chunks are fixed by `chunk` alone and each is computed by one thread, so the result does
         # not depend on the number of threads.
@@ -176,11 +188,13 @@ class Decoder:
         h0 += norm[:, None] * self._w_len
         return h0
 
-    def _mlp(self, h, grad):
+    def _mlp(self, h, grad, band=None):
         """The ResNet blocks and fc_out on a chunk (R, H); with `grad`, also ∂sdf/∂h0.
 
         Every elementwise step is one fused pass (`_kernels`); with `grad`, each block keeps its
-        input h and pre-activation u for the reverse pass.
+        input h and pre-activation u for the reverse pass. With `band`, the reverse pass runs on
+        the rows with |sdf| ≤ band only: returns (sdf, ∂sdf/∂h0 of those rows, their mask), the
+        mask being None without `band`.
         """
         relu = np.maximum(h, 0)
         saved = []
@@ -196,13 +210,21 @@ class Decoder:
         out = relu @ self._w_out + self._b_out
         if not grad:
             return out
+        keep = None
+        if band is not None:
+            keep = np.abs(out) <= band
+            if not keep.all():
+                h = h[keep]
+                saved = [(np.ascontiguousarray(h_in[keep]), np.ascontiguousarray(u[keep])) for h_in, u in saved]
+            else:
+                keep = None
         # Reverse pass: d sdf / d h for the final relu, then through each block (h += f(h)).
         gh = (h > 0) * self._w_out
         for (h_in, u), (_, _, _, _, w0, w1) in zip(reversed(saved), reversed(self._blocks)):
             gu = gh @ w1
             _kernels.mask_positive(gu, u)
             _kernels.add_masked(gh, gu @ w0, h_in)
-        return out, gh
+        return out, gh, keep
 
 
 def _segments(owner: np.ndarray):

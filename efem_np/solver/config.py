@@ -147,6 +147,12 @@ class SolverConfig:
         points off the planes, and they count as no proposal's inliers. They can still fall in an
         output mask's |sdf| band. Meant for scenes where a prior would explain part of a box wall
         or shelf board beside an object and feed it back to the encoder; no preset uses it yet.
+    gradient_band : bool
+        Speed (False: the authors' computation): evaluate the SDF gradient, whose reverse pass is
+        about half of the decoder's work, only at neighbourhood points with |sdf| no larger than
+        the largest SDF threshold this step pairs with a normal angle (the weight's ``sdf_th``,
+        ``stationary_sdf_th``, and ``output_sdf_th`` in the last step). Elsewhere the weight is at
+        most e^-100 when computed, and is set to 0; no angle is read there.
     description : str
     """
 
@@ -202,6 +208,7 @@ class SolverConfig:
     component_seeds: bool = False
     mask_completion: float = 0.0
     plane_weight: bool = True
+    gradient_band: bool = False
     description: str = field(default="", compare=False)
 
     def __post_init__(self):
@@ -244,7 +251,7 @@ class SolverConfig:
             v = getattr(self, f.name)
             if f.type == "float" and (isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0):
                 bad(f.name, f"expected a number >= 0, got {v!r}")
-        for key in ("component_seeds", "plane_weight"):
+        for key in ("component_seeds", "plane_weight", "gradient_band"):
             if not isinstance(getattr(self, key), bool):
                 bad(key, f"expected true or false, got {getattr(self, key)!r}")
         for key in ("init_radius", "error_radius", "anchor_plane_distance", "support_plane_distance"):

@@ -12,6 +12,8 @@ For proposal k with latent Θ_k (reference §3.7):
   network gives NaN. The k and th follow truncated-linear schedules over the global step index:
   ``v(step) = v_start + clip(step / end_step, 0, 1)·(v_end − v_start)``;
 - inliers: neighbourhood points within both thresholds;
+- with ``gradient_band`` (not the authors'), the gradient only where |sdf| is small enough for
+  the angle to matter (`gradient_band`): W = 0 elsewhere instead of at most e^-100;
 - S1: the share of the M-step's N_O samples (duplicates counted) with |sdf| < stationary_sdf_th
   and deg < stationary_angle_th; a sample outside the new neighbourhood counts as a failure.
 
@@ -28,7 +30,7 @@ import numpy as np
 from .config import SolverConfig
 from .proposals import Pool, Scene
 
-__all__ = ["schedule", "e_step", "stationary_score"]
+__all__ = ["schedule", "gradient_band", "e_step", "stationary_score"]
 
 OUT_OF_THRESHOLD = 100.0
 
@@ -78,9 +80,17 @@ def stationary_score(pool: Pool, samples: np.ndarray, cfg: SolverConfig) -> np.n
     return ok.reshape(k, n).mean(axis=1)
 
 
+def gradient_band(cfg: SolverConfig, step: int, last_step: int | None) -> float:
+    """The largest |sdf| at which `step` reads a normal angle (``SolverConfig.gradient_band``)."""
+    band = max(schedule(cfg.sdf_th, step, cfg.schedule_end_step), cfg.stationary_sdf_th)
+    if last_step is None or step >= last_step:
+        band = max(band, cfg.output_sdf_th)
+    return band
+
+
 def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: SolverConfig, step: int,
            unavailable: np.ndarray | None = None, *, last_step: int | None = None,
-           weightless: np.ndarray | None = None) -> Pool:
+           weightless: np.ndarray | None = None, stats: dict | None = None) -> Pool:
     """The pool after the E-step of global `step`, for the new `latent` and M-step `samples`.
 
     The returned pool's support is the new neighbourhood, with W, sdf, deg, inlier counts and S1.
@@ -88,7 +98,11 @@ def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: So
     of share ``cfg.coarse_fraction``, and the inlier counts are scaled to the whole scene; never in
     `last_step`, the solve's final step, whose neighbourhoods make the output masks. Scene points
     marked in `weightless` (N,) stay in the neighbourhood with their SDF, but take W = 0 and are
-    nobody's inliers (``SolverConfig.plane_weight``).
+    nobody's inliers (``SolverConfig.plane_weight``). A `stats` dict receives this step's work:
+    ``queries`` (neighbourhood points the decoder evaluated), ``in_band`` (of them, those within
+    `gradient_band`, the only ones whose normal angle matters), ``gradients`` (those whose SDF
+    gradient was computed) and ``weighted`` (those within both thresholds, the only ones with a
+    weight above e^-100).
     """
     coarse = step < cfg.coarse_steps and cfg.coarse_fraction < 1.0 and (last_step is None or step < last_step)
     exclude = unavailable
@@ -98,8 +112,9 @@ def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: So
     nbr = scene.radius_search(np.asarray(latent.center), cfg.error_radius,
                               cylinder=cfg.init_crop == "cylinder", exclude=exclude)
     x = scene.points[nbr.index]
+    band = gradient_band(cfg, step, last_step) if cfg.gradient_band else None
     if len(x):
-        sdf, grad = prior.decoder.sdf_and_grad(latent, x, nbr.offsets)
+        sdf, grad = prior.decoder.sdf_and_grad(latent, x, nbr.offsets, band=band)
     else:
         sdf, grad = np.zeros(0, np.float32), np.zeros((0, 3), np.float32)
     deg = normal_angle(scene.normals[nbr.index], grad).astype(np.float32)
@@ -107,6 +122,10 @@ def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: So
     if weightless is not None:
         off = weightless[nbr.index]
         w[off], inlier[off] = 0.0, False
+    if stats is not None:
+        need = int(np.count_nonzero(np.abs(sdf) <= gradient_band(cfg, step, last_step)))
+        stats.update(queries=len(x), in_band=need, gradients=len(x) if band is None else need,
+                     weighted=int(inlier.sum()))
     inliers = np.bincount(nbr.owner(), inlier, minlength=len(pool))
     if coarse:
         inliers = np.rint(inliers / cfg.coarse_fraction)

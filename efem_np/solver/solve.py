@@ -75,6 +75,10 @@ class SolverResult:
     timings : dict of str → seconds
         Time per stage.
     active_counts : list of (global step, [active proposals per prior])
+    step_profile : list of dict
+        One per E-step of one prior: ``episode``, ``step`` (global), ``prior`` (index),
+        ``proposals`` (entering it), the decoder's work (``queries``, ``in_band``, ``gradients``,
+        ``weighted``; see `efem_np.solver.estep.e_step`) and ``encode_s``, ``estep_s`` (seconds).
     """
 
     masks: list = field(default_factory=list)
@@ -91,6 +95,7 @@ class SolverResult:
     latents: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
     active_counts: list = field(default_factory=list)
+    step_profile: list = field(default_factory=list)
 
 
 class _Timer:
@@ -126,9 +131,17 @@ def _codebook(prior) -> dict:
     return prepare_codebook(cb)
 
 
-def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_step, weightless=None) -> Pool:
+def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_step, weightless=None,
+              profile=None, episode=0) -> Pool:
+    """Encoder and E-step of one prior's pool; appends this step's work to `profile` (a list)."""
+    stats = dict(episode=episode, step=step, prior=pool.prior_index, proposals=len(pool), queries=0, in_band=0,
+                 gradients=0, weighted=0, encode_s=0.0, estep_s=0.0)
+    start = time.perf_counter()
     with timer("encode"):
         latent = encode_pool(prior, scene.points, samples)
+    stats["encode_s"] = time.perf_counter() - start
+    if profile is not None:
+        profile.append(stats)
     # M-step samples that are one point drawn N_O times (a proposal that owns no point in the
     # joint step gets only its best free one) encode to scale 0: no shape can be fitted to them,
     # and the decoder would divide by that scale. Such a proposal ends here.
@@ -137,9 +150,12 @@ def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_s
         pool, samples, latent = pool.take(fit), samples[fit], latent[fit]
         if not len(pool):
             return dataclasses.replace(pool, latent=None, inliers=np.zeros(0, np.int64), s1=np.zeros(0))
+    start = time.perf_counter()
     with timer("estep"):
-        return e_step(scene, prior, pool, latent, samples, cfg, step, unavailable, last_step=last_step,
-                      weightless=weightless)
+        out = e_step(scene, prior, pool, latent, samples, cfg, step, unavailable, last_step=last_step,
+                     weightless=weightless, stats=stats)
+    stats["estep_s"] = time.perf_counter() - start
+    return out
 
 
 def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, progress: bool = False,
@@ -237,7 +253,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
                     with timer("mstep"):
                         samples = sample_independent(pools[i], prior.n_points, cfg.background_omega, rng)
                     pool = _estimate(scene, prior, pools[i], samples, cfg, step, unavailable, timer, last_step,
-                                     weightless[i])
+                                     weightless[i], result.step_profile, episode)
                     pools[i] = pool
                     notify("estep", episode=episode, step=step, pools=list(pools))
                     with timer("removal"):
@@ -268,7 +284,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
                 for i, (prior, cfg) in enumerate(zip(priors, configs)):
                     if len(pools[i]):
                         pools[i] = _estimate(scene, prior, pools[i], samples[i], cfg, step, unavailable, timer,
-                                             last_step, weightless[i])
+                                             last_step, weightless[i], result.step_profile, episode)
                 notify("estep", episode=episode, step=step, pools=list(pools))
                 with timer("removal"):
                     pools = [p.take(remove_small(p, configs[i].min_proposal_size)) for i, p in enumerate(pools)]
