@@ -4,9 +4,11 @@
     >>> rows = run_suite("runs/bench", methods=("efem", "dbscan"))                # doctest: +SKIP
     >>> rows = run_suite("runs/bench-quick", quick=True)                           # doctest: +SKIP
 
-**The suite.** Eleven sets of scenes from `efem_np.scenes` (`SUITE`): mugs ``z``, ``so3``,
+**The suite.** Fourteen sets of scenes from `efem_np.scenes` (`SUITE`): mugs ``z``, ``so3``,
 ``pile``, ``tree``, ``box``, ``shelf``; chairs ``z``, ``so3``, ``pile``, ``room``; kitchen ``pile``
-(bottles, bowls, cans and mugs). Each set is made twice:
+(bottles, bowls, cans and mugs); and at the ends of the categories' size ranges
+(`RANGE_END_SUITE`), mugs 15-19 cm across with the handle (``mug_z_wide``, ``mug_pile_wide``)
+and bowls 20-25 cm across (``bowl_pile_wide``). Each set is made twice:
 
 - ``generated``: procedural shapes. The generator draws their shape seeds from 3,000,000 up
   (`efem_np.scenes.generate.HELD_OUT_SEED`), disjoint from the priors' training (0..499) and
@@ -75,13 +77,18 @@ import numpy as np
 
 from .io import file_digest
 
-__all__ = ["SUITE", "QUICK_SUITE", "QUICK_SCENE", "QUICK_EFEM", "METHODS", "PRIOR_FOR", "SCENE_SEED",
+__all__ = ["SUITE", "RANGE_END_SUITE", "QUICK_SUITE", "QUICK_SCENE", "QUICK_EFEM", "METHODS", "PRIOR_FOR", "SCENE_SEED",
            "DEFAULT_SCENES_PER_SETUP", "PAPER_EFEM", "BenchSet", "suite_sets", "run_suite", "format_markdown",
            "update_readme", "machine_info", "default_meshes_dir", "default_dev_scenes_dir"]
 
 SUITE = (("mug", "z"), ("mug", "so3"), ("mug", "pile"), ("mug", "tree"), ("mug", "box"), ("mug", "shelf"),
          ("chair", "z"), ("chair", "so3"), ("chair", "pile"), ("chair", "room"), ("kitchen", "pile"))
 """(category, setup) of the full suite's sets."""
+
+RANGE_END_SUITE = (("mug", "z", "wide", {"size": [0.15, 0.19]}), ("mug", "pile", "wide", {"size": [0.15, 0.19]}),
+                   ("bowl", "pile", "wide", {"size": [0.20, 0.25]}))
+"""(category, setup, name suffix, scene settings) of the sets at the ends of a category's sizes:
+the widest mugs (the longest side, which holds the handle) and the widest bowls."""
 
 QUICK_SUITE = (("mug", "z"),)
 QUICK_SCENE = {"n_objects": 3, "width": 320, "height": 240}
@@ -118,17 +125,21 @@ class BenchSet:
     ----------
     source : {'generated', 'meshes', 'dev'}
     name : str
-        ``<category>_<setup>`` (``mug_z``); for development scenes, the folder name.
+        ``<category>_<setup>`` (``mug_z``), with a suffix for the range-end sets (``mug_z_wide``);
+        for development scenes, the folder name.
     category, setup : str
     files : tuple of pathlib.Path
         The scene files of a ``dev`` set (generated sets make theirs under the output folder).
+    scene_settings : dict
+        Arguments of `efem_np.scenes.make_scene` that this set adds (``size``).
     """
 
-    __slots__ = ("source", "name", "category", "setup", "files")
+    __slots__ = ("source", "name", "category", "setup", "files", "scene_settings")
 
-    def __init__(self, source: str, name: str, category: str, setup: str, files=()):
+    def __init__(self, source: str, name: str, category: str, setup: str, files=(), scene_settings=None):
         self.source, self.name, self.category, self.setup = source, name, category, setup
         self.files = tuple(pathlib.Path(f) for f in files)
+        self.scene_settings = dict(scene_settings or {})
 
     def __repr__(self) -> str:
         return f"BenchSet({self.source}/{self.name})"
@@ -231,10 +242,12 @@ def suite_sets(*, quick: bool = False, meshes=None, dev_scenes=None) -> list[Ben
     -------
     list of BenchSet
     """
-    pairs = QUICK_SUITE if quick else SUITE
-    sets = [BenchSet("generated", f"{c}_{s}", c, s) for c, s in pairs]
+    kinds = [(c, s, f"{c}_{s}", {}) for c, s in (QUICK_SUITE if quick else SUITE)]
+    if not quick:
+        kinds += [(c, s, f"{c}_{s}_{suffix}", settings) for c, s, suffix, settings in RANGE_END_SUITE]
+    sets = [BenchSet("generated", name, c, s, scene_settings=settings) for c, s, name, settings in kinds]
     if meshes is not None:
-        sets += [BenchSet("meshes", f"{c}_{s}", c, s) for c, s in pairs]
+        sets += [BenchSet("meshes", name, c, s, scene_settings=settings) for c, s, name, settings in kinds]
     if dev_scenes is not None:
         sets += _dev_sets(pathlib.Path(os.fspath(dev_scenes)))
     return sets
@@ -626,7 +639,7 @@ def _plan(out: pathlib.Path, sets, n: int, seed: int, quick: bool, meshes) -> li
             spec = {"category": bset.category, "setup": bset.setup, "seed": SCENE_SEED + 1000 * seed + i,
                     # the resolved folder: the same scenes whatever the working folder or spelling
                     "objects": "generated" if bset.source == "generated" else str(pathlib.Path(meshes).resolve()),
-                    "settings": settings}
+                    "settings": {**settings, **bset.scene_settings}}
             items.append((out / "scenes" / bset.source / bset.name / f"scene_{i:03d}.npz", spec))
         plan.append((bset, items))
     return plan
@@ -937,13 +950,15 @@ scans, the nearest the paper has to a furnished room)."""
 
 def _paper_table(report: dict) -> list:
     """Lines of the AP / AP50 comparison with the paper's figures, for the sets the paper has."""
-    rows = {(r["source"], r["category"], r["setup"], r["method"]): r for r in report["rows"]}
-    if not any(k[0] in ("meshes", "generated") and k[3] == "efem" and k[1:3] in PAPER_EFEM
+    # by set name: a range-end set (mug_z_wide) has the category and setup of the paper's mug_z
+    rows = {(r["source"], r["set"], r["method"]): r for r in report["rows"]}
+    named = {f"{cat}_{setup}" for cat, setup in PAPER_EFEM}
+    if not any(k[0] in ("meshes", "generated") and k[2] == "efem" and k[1] in named
                and rows[k]["ap"] is not None for k in rows):
         return []
 
     def cell(source, cat, setup, method):
-        r = rows.get((source, cat, setup, method))
+        r = rows.get((source, f"{cat}_{setup}", method))
         if r is None or r["ap"] is None or r["status"] in ("failed", "no prior", "no scenes"):
             return "-"
         return f"{100 * r['ap']:.1f} / {100 * r['ap50']:.1f}"
@@ -959,7 +974,7 @@ def _paper_table(report: dict) -> list:
                                                          ("meshes", "dbscan"))]
         if all(c == "-" for c in ours):
             continue
-        agnostic = any(r.get("class_agnostic") for k, r in rows.items() if k[1:3] == (cat, setup))
+        agnostic = any(r.get("class_agnostic") for k, r in rows.items() if k[1] == f"{cat}_{setup}")
         lines.append(f"| {cat}_{setup}{' (class-agnostic)' if agnostic else ''} | {ap:.1f} / {ap50:.1f} | "
                      + " | ".join(ours) + " |")
     return lines + [""]

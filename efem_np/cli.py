@@ -534,6 +534,10 @@ def _add_make_scenes(subparsers) -> None:
                                                    ".glb, metres, Z up, standing on z = 0) (default: procedural "
                                                    "shapes with held-out seeds)")
     p.add_argument("--objects", type=int, metavar="K", help="objects per scene (default: random, 4-8)")
+    p.add_argument("--size", type=float, nargs=2, metavar=("LO", "HI"),
+                   help="scale every object so that its longest side (m; a mug's with the handle) is drawn "
+                        "from LO to HI, e.g. 0.15 0.19 for the widest mugs (default: household sizes for "
+                        "procedural shapes, real meshes at their own size, each times 0.85-1.15)")
     p.add_argument("--width", type=int, default=640, help="camera image width in pixels (default: 640)")
     p.add_argument("--height", type=int, default=480, help="camera image height in pixels (default: 480)")
     p.add_argument("--preview", action=argparse.BooleanOptionalAction, default=None,
@@ -554,6 +558,8 @@ def _cmd_make_scenes(args) -> int:
         raise ValueError(f"--seed must be >= 0; got {args.seed}")
     if args.meshes is not None and not os.path.isdir(args.meshes):
         raise FileNotFoundError(f"--meshes folder {args.meshes} does not exist")
+    if args.size is not None and not 0 < args.size[0] <= args.size[1] < 10:
+        raise ValueError(f"--size must be LO HI in metres with 0 < LO <= HI < 10; got {args.size[0]:g} {args.size[1]:g}")
     preview = args.preview
     if preview:
         require("matplotlib", "viz", "--preview")
@@ -563,7 +569,7 @@ def _cmd_make_scenes(args) -> int:
             _note(f"no preview PNGs: they need matplotlib: {install_hint('viz')}")
     done = make_scenes(args.category, args.setup, args.n, args.out, seed=args.seed, meshes=args.meshes,
                        preview=preview, progress=not args.quiet, n_objects=args.objects,
-                       width=args.width, height=args.height)
+                       width=args.width, height=args.height, size=args.size)
     seconds = sorted(d["seconds"] for d in done)
     print(f"wrote {len(done)} {args.category}/{args.setup} scene{'s' if len(done) != 1 else ''} to {args.out}: "
           f"{min(d['n_objects'] for d in done)}-{max(d['n_objects'] for d in done)} objects, "

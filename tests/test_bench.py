@@ -198,12 +198,14 @@ def test_means_skip_sets_without_numbers():
 
 
 def test_paper_table_sets_our_rows_beside_the_papers_figures():
-    def row(source, cat, setup, method, ap, ap50, status="ok"):
-        return {"source": source, "category": cat, "setup": setup, "method": method, "ap": ap, "ap50": ap50,
-                "status": status}
+    def row(source, cat, setup, method, ap, ap50, status="ok", suffix=""):
+        return {"source": source, "set": f"{cat}_{setup}{suffix}", "category": cat, "setup": setup,
+                "method": method, "ap": ap, "ap50": ap50, "status": status}
 
     report = {"rows": [row("meshes", "mug", "pile", "efem", 0.5, 0.75), row("meshes", "mug", "pile", "dbscan", 0.1, 0.2),
                        row("generated", "mug", "pile", "efem", None, None, "failed"),
+                       # a range-end set of the same category and setup is not the paper's set
+                       row("meshes", "mug", "pile", "efem", 0.2, 0.3, suffix="_wide"),
                        row("dev", "mug", "z", "efem", 0.9, 1.0)]}
     lines = bench._paper_table(report)
     table = [line for line in lines if line.startswith("| mug")]
@@ -268,6 +270,21 @@ def test_cli_list_prints_the_sets(capsys, tmp_path):
 def test_quick_with_setups_takes_those_sets_of_the_full_suite(capsys, tmp_path):
     assert cli.main(["bench", "--quick", "--out", str(tmp_path), "--list", "--setups", "*_pile"]) == 0
     assert capsys.readouterr().out.split() == ["generated/mug_pile", "generated/chair_pile", "generated/kitchen_pile"]
+
+
+def test_range_end_sets_make_their_scenes_at_the_range_end(capsys, tmp_path):
+    assert cli.main(["bench", "--out", str(tmp_path), "--list", "--no-meshes", "--no-dev-scenes",
+                     "--setups", "*_wide"]) == 0
+    assert capsys.readouterr().out.split() == ["generated/mug_z_wide", "generated/mug_pile_wide",
+                                               "generated/bowl_pile_wide"]
+    sets = bench.select_sets(bench.suite_sets(), "mug_z,mug_z_wide")
+    plan = bench._plan(tmp_path, sets, 1, 0, False, None)
+    (plain, [(path_z, spec_z)]), (wide, [(path_w, spec_w)]) = plan
+    assert (plain.name, wide.name) == ("mug_z", "mug_z_wide") and path_z != path_w
+    assert spec_z["settings"] == {} and spec_w["settings"] == {"size": [0.15, 0.19]}
+    assert spec_z["seed"] == spec_w["seed"] and (wide.category, wide.setup) == ("mug", "z")
+    # the quick suite has none
+    assert not any(s.name.endswith("_wide") for s in bench.suite_sets(quick=True))
 
 
 @pytest.mark.skipif(not Path("/proc/self/status").is_file(), reason="reads VmHWM from /proc (Linux only)")

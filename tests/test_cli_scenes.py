@@ -48,6 +48,8 @@ def test_make_scenes_baseline_eval(tmp_path):
     (["make-scenes", "--category", "chair", "--setup", "tree", "--out", "{tmp}"], "for chair"),
     (["make-scenes", "--category", "mug", "--setup", "z", "--out", "{tmp}", "--meshes", "{tmp}/nope"],
      "--meshes folder"),
+    (["make-scenes", "--category", "mug", "--setup", "z", "--out", "{tmp}", "--size", "0.2", "0.1"],
+     "--size must be LO HI"),
     (["eval", "--gt", "{tmp}/nope", "--pred", "{tmp}"], "does not exist"),
     (["baseline", "{tmp}/nope.npz", "--out", "{tmp}"], "does not exist"),
     (["baseline", "{tmp}", "--out", "{tmp}"], "holds no scene"),

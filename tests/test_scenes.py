@@ -152,6 +152,21 @@ def test_bad_arguments_are_refused():
         make_scene("mug", "z", -1)
     with pytest.raises(ValueError, match="`n_objects` must be an int from 1 to 30"):
         make_scene("mug", "z", 0, n_objects=0)
+    for size in ((0.2, 0.1), (0, 0.1), "big", (0.1,)):
+        with pytest.raises(ValueError, match="`size` must be"):
+            make_scene("mug", "z", 0, size=size)
+
+
+def test_size_sets_every_objects_longest_side_and_nothing_else():
+    from efem_np.shapes import generate
+
+    plain = make_scene("mug", "z", 3, n_objects=4, **SMALL)
+    wide = make_scene("mug", "z", 3, n_objects=4, size=(0.17, 0.19), **SMALL)
+    assert list(wide["object_names"]) == list(plain["object_names"])    # the same shapes, drawn as before
+    for name, scale in zip(wide["object_names"], wide["object_scales"]):
+        longest = scale * generate("mug", int(name.split("_")[-1])).extents.max()
+        assert 0.17 - 1e-9 <= longest <= 0.19 + 1e-9
+    assert not np.allclose(plain["object_scales"], wide["object_scales"])
 
 
 # -- layouts -------------------------------------------------------------------------------------

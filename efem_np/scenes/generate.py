@@ -65,6 +65,17 @@ def _check_category_setup(category, setup):
     return category, setup
 
 
+def _check_size(size) -> tuple:
+    try:
+        lo, hi = (float(v) for v in size)
+        ok = not isinstance(size, (str, bytes)) and 0 < lo <= hi < 10 and np.isfinite(hi)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"The parameter `size` must be (low, high) in metres with 0 < low <= high < 10; got {size!r}")
+    return lo, hi
+
+
 def _recentre(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     """Copy in the object frame: xy bounding-box centre at the origin, lowest point on z = 0."""
     v = np.asarray(mesh.vertices, np.float64)
@@ -138,7 +149,9 @@ def _procedural(category: str, rng) -> tuple:
     return f"{category}/seed_{shape_seed}", category, generate(category, shape_seed)
 
 
-def _scale(mesh, category, procedural, rng) -> float:
+def _scale(mesh, category, procedural, rng, size=None) -> float:
+    if size is not None:   # one draw, as the jitter's: the rest of the scene's random stream is unchanged
+        return float(rng.uniform(*size)) / float(mesh.extents.max())
     s = float(rng.uniform(*_SCALE_JITTER))
     if procedural:
         longest = float(mesh.extents.max())
@@ -148,7 +161,8 @@ def _scale(mesh, category, procedural, rng) -> float:
 
 
 def make_scene(category: str, setup: str, seed: int, meshes=None, *, n_objects=None, width: int = 640,
-               height: int = 480, fov_deg: float = 70.0, noise=None, voxel=None, normals: bool = True) -> dict:
+               height: int = 480, fov_deg: float = 70.0, noise=None, voxel=None, normals: bool = True,
+               size=None) -> dict:
     """Generate one scene with ground truth.
 
     Parameters
@@ -171,6 +185,11 @@ def make_scene(category: str, setup: str, seed: int, meshes=None, *, n_objects=N
         Depth noise and voxel size, metres (see `scene_defaults`).
     normals : bool
         Estimate camera-facing normals.
+    size : (low, high), optional
+        Metres: every object is scaled so that its longest side (a mug's includes the handle) is
+        drawn uniformly from this range, for scenes at the ends of a category's range (``(0.15,
+        0.19)``: the widest mugs). Default: generated shapes within household sizes, real meshes
+        at their own size, each times a random 0.85-1.15.
 
     Returns
     -------
@@ -189,6 +208,8 @@ def make_scene(category: str, setup: str, seed: int, meshes=None, *, n_objects=N
     for name, v in (("width", width), ("height", height)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 8:
             raise ValueError(f"The parameter `{name}` must be an int >= 8; got {v!r}")
+    if size is not None:
+        size = _check_size(size)
     # one stream per (category, setup, seed): scene 3 of mug/pile shares nothing with scene 3 of mug/z
     rng = np.random.default_rng([int(seed), zlib.crc32(f"{category}/{setup}".encode())])
     lo_n, hi_n = _N_CHAIRS if category == "chair" else _N_OBJECTS[setup]
@@ -228,7 +249,7 @@ def make_scene(category: str, setup: str, seed: int, meshes=None, *, n_objects=N
     names = [c[0] for c in chosen]
     cats = [c[1] for c in chosen]
     objects = [c[2] for c in chosen]
-    scales = [_scale(m, c if c in _SIZE else "mug", proc, rng) for _, c, m, proc in chosen]
+    scales = [_scale(m, c if c in _SIZE else "mug", proc, rng, size) for _, c, m, proc in chosen]
 
     lay = layout_scene(objects, scales, setup, rng, names=names, support=defaults["support"])
     world = [trimesh.Trimesh(pl.apply(m.vertices), m.faces, process=False) for m, pl in zip(objects, lay.placements)]
