@@ -37,22 +37,26 @@ def test_the_swap_the_comment_offers_is_a_line_of_the_snippet():
     assert "# or: points, normals = efem_np.io.read_points(\"scan.ply\")" in line
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("variant", ["as written", "read_points"])
-def test_quickstart_runs(variant, tmp_path):
-    pytest.importorskip("matplotlib")
+def test_the_swapped_line_reads_the_same_scene_from_a_scan(tmp_path):
+    """The comment's alternative gives the snippet the same points and normals; the segmentation
+    that follows is the one `test_quickstart_runs` runs."""
+    import open3d as o3d
+
     code = _quickstart()
-    if variant == "read_points":
-        import open3d as o3d
+    head = code[:code.index(SWAP)] + 'points, normals = efem_np.io.read_points("scan.ply")\n'
+    scene = _run(code[:code.index(SWAP)], tmp_path)["scene"]
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(scene["points"].astype(np.float64)))
+    pcd.normals = o3d.utility.Vector3dVector(scene["normals"].astype(np.float64))
+    o3d.io.write_point_cloud(str(tmp_path / "scan.ply"), pcd)
+    names = _run(head, tmp_path)
+    np.testing.assert_allclose(names["points"], scene["points"], atol=1e-6)
+    np.testing.assert_allclose(names["normals"], scene["normals"], atol=1e-6)
 
-        from efem_np.scenes import make_scene
 
-        scene = make_scene("mug", "z", seed=4, n_objects=3)
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(scene["points"].astype(np.float64)))
-        pcd.normals = o3d.utility.Vector3dVector(scene["normals"].astype(np.float64))
-        o3d.io.write_point_cloud(str(tmp_path / "scan.ply"), pcd)
-        code = code.replace(SWAP, 'points, normals = efem_np.io.read_points("scan.ply")')
-    names = _run(code, tmp_path)
+@pytest.mark.slow
+def test_quickstart_runs(tmp_path):
+    pytest.importorskip("matplotlib")
+    names = _run(_quickstart(), tmp_path)
     seg = names["seg"]
     assert len(seg) >= 1 and seg.masks.shape == (len(seg), len(names["points"]))
     assert (tmp_path / "result.npz").is_file() and (tmp_path / "scene.png").is_file()
