@@ -351,6 +351,14 @@ def test_gradient_band_changes_nothing_and_the_profile_counts_the_work(prior, sc
     band = efem_np.segment(pts, nrm, priors=(prior,), preset=dict(FAST, gradient_band=True), seed=0)
     assert np.array_equal(band.masks, seg.masks)
     np.testing.assert_allclose(band.scores, seg.scores, rtol=1e-6)
+    # the sphere's SDF is |q| - 0.5: beyond |q| = 1.2 no point is near any threshold, so cutting
+    # the neighbourhoods there changes nothing either, while the decoder sees fewer points
+    cut = efem_np.segment(pts, nrm, priors=(prior,), preset=dict(FAST, gradient_band=True, neighbourhood_scale=1.2),
+                          seed=0)
+    assert np.array_equal(cut.masks, seg.masks)
+    np.testing.assert_allclose(cut.scores, seg.scores, rtol=1e-6)
+    assert sum(p["queries"] for p in cut.step_profile) < 0.9 * sum(p["queries"] for p in seg.step_profile)
+    assert [p["in_band"] for p in cut.step_profile] == [p["in_band"] for p in seg.step_profile]
     cfg = load_preset("mug", FAST)
     assert len(seg.step_profile) == cfg.phase1_steps + cfg.phase2_steps == len(band.step_profile)
     for plain, banded in zip(seg.step_profile, band.step_profile):

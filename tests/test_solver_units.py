@@ -46,6 +46,16 @@ def test_radius_search_matches_brute_force_and_excludes():
         d2 = np.linalg.norm(pts[:, :2] - c[:2], axis=1)
         assert set(got_cyl.row(k)) == set(np.flatnonzero(d2 < 0.3))
         assert np.all(np.diff(got.row(k)) > 0)
+    # a smaller radius per centre, in a ball and in a cylinder
+    radii = np.linspace(0.05, 0.3, 7)
+    cut = scene.radius_search(centres, 0.3, exclude=exclude, radii=radii)
+    cut_cyl = scene.radius_search(centres, 0.3, cylinder=True, radii=radii)
+    for k, c in enumerate(centres):
+        d = np.linalg.norm(pts - c, axis=1)
+        assert set(cut.row(k)) == set(np.flatnonzero((d < radii[k]) & ~exclude))
+        d2 = np.linalg.norm(pts[:, :2] - c[:2], axis=1)
+        assert set(cut_cyl.row(k)) == set(np.flatnonzero(d2 < radii[k]))
+        assert np.all(np.diff(cut.row(k)) > 0)
 
 
 def test_init_pool_crops_around_available_anchors():
@@ -138,6 +148,17 @@ def test_bernoulli_with_omega_then_raw_weights():
 
 
 # -- E-step ----------------------------------------------------------------------------------------
+
+def test_weightless_points_draw_no_random_number():
+    # the same proposal with and without points of negligible weight draws the same samples
+    rows = ragged([[0, 1, 2, 3, 4]])
+    w = np.array([0.5, 1e-40, 0.2, 0.0, 0.9])
+    full = sample_independent(Pool(0, np.array([0]), rows, w), 50, 1e-4, np.random.default_rng(3))
+    slim = sample_independent(Pool(0, np.array([0]), ragged([[0, 2, 4]]), w[[0, 2, 4]]), 50, 1e-4,
+                              np.random.default_rng(3))
+    np.testing.assert_array_equal(full, slim)
+    assert set(full.ravel()) <= {0, 2, 4}
+
 
 def test_schedule_is_truncated_linear():
     assert schedule((3, 30), 0, 10) == 3 and schedule((3, 30), 5, 10) == 16.5

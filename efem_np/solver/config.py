@@ -147,6 +147,13 @@ class SolverConfig:
         points off the planes, and they count as no proposal's inliers. They can still fall in an
         output mask's |sdf| band. Meant for scenes where a prior would explain part of a box wall
         or shelf board beside an object and feed it back to the encoder; no preset uses it yet.
+    neighbourhood_scale : float
+        Speed, not in the authors' method (0: off): the E-step neighbourhood of a proposal of scale
+        s is cut to the ball (or cylinder) of radius ``min(error_radius, neighbourhood_scale · s)``,
+        i.e. to canonical distance `neighbourhood_scale` from its centre. A shape fits in the unit
+        cube of the canonical frame (|q| ≤ 0.87), so beyond about 1.2 a trained prior's SDF is
+        farther from 0 than any threshold and those points carry no weight; a prior that puts
+        surface out there does so where it was never trained.
     gradient_band : bool
         Speed (False: the authors' computation): evaluate the SDF gradient, whose reverse pass is
         about half of the decoder's work, only at neighbourhood points with |sdf| no larger than
@@ -208,6 +215,7 @@ class SolverConfig:
     component_seeds: bool = False
     mask_completion: float = 0.0
     plane_weight: bool = True
+    neighbourhood_scale: float = 0.0
     gradient_band: bool = False
     description: str = field(default="", compare=False)
 

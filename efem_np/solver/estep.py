@@ -4,6 +4,7 @@ For proposal k with latent Θ_k (reference §3.7):
 
 - neighbourhood: the available scene points within ``error_radius`` of the centre t_k (a ball,
   or a vertical cylinder for ``init_crop='cylinder'``), found by one batched Open3D radius search;
+  with ``neighbourhood_scale`` (not the authors'), within that many times the proposal's scale;
 - sdf = Ψ(p; Θ_k) (canonical units) and n_pred = ∇sdf/‖∇sdf‖, evaluated for all proposals in one
   packed decoder call (queries of every proposal share the large matmuls);
 - deg = angle between the scene normal and n_pred, in degrees (opposite normals give 180°);
@@ -109,8 +110,11 @@ def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: So
     if coarse:
         outside = scene.outside_subset(cfg.coarse_fraction)
         exclude = outside if unavailable is None else (outside | unavailable)
+    radii = None
+    if cfg.neighbourhood_scale > 0:
+        radii = np.minimum(cfg.error_radius, cfg.neighbourhood_scale * np.asarray(latent.scale, np.float64))
     nbr = scene.radius_search(np.asarray(latent.center), cfg.error_radius,
-                              cylinder=cfg.init_crop == "cylinder", exclude=exclude)
+                              cylinder=cfg.init_crop == "cylinder", exclude=exclude, radii=radii)
     x = scene.points[nbr.index]
     band = gradient_band(cfg, step, last_step) if cfg.gradient_band else None
     if len(x):

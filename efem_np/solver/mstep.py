@@ -15,7 +15,10 @@ import numpy as np
 
 from .proposals import Pool, Ragged
 
-__all__ = ["multinomial_rows", "sample_independent", "encode_pool"]
+__all__ = ["NEGLIGIBLE_WEIGHT", "multinomial_rows", "sample_independent", "encode_pool"]
+
+NEGLIGIBLE_WEIGHT = 1e-30
+"""E-step weights below this are never kept by the phase-1 Bernoulli (see `sample_independent`)."""
 
 
 def multinomial_rows(rows: Ragged, weights: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -65,7 +68,13 @@ def sample_independent(pool: Pool, n_samples: int, omega: float, rng: np.random.
     w = np.asarray(pool.weight, dtype=np.float64)
     totals = np.bincount(owner, w, minlength=len(rows))
     w = np.where((totals > 0)[owner], w, 1.0)
-    kept = w * (rng.random(len(w)) < w / (w + omega))
+    # Only points that can be kept draw a number: below NEGLIGIBLE_WEIGHT the Bernoulli's chance
+    # is under 1e-26. The stream then does not depend on how many weightless points the
+    # neighbourhoods hold (SolverConfig.neighbourhood_scale, gradient_band).
+    live = w >= NEGLIGIBLE_WEIGHT
+    u = np.ones(len(w))
+    u[live] = rng.random(int(np.count_nonzero(live)))
+    kept = w * (u < w / (w + omega))
     # If the Bernoulli keeps nothing of a row (torch would raise there; the removal of small
     # proposals makes it rare), draw from the row's W alone.
     kept_totals = np.bincount(owner, kept, minlength=len(rows))

@@ -144,7 +144,7 @@ class Scene:
             self._indices[key] = nns
         return self._indices[key]
 
-    def radius_search(self, centers, radius: float, *, cylinder: bool = False, exclude=None) -> Ragged:
+    def radius_search(self, centers, radius: float, *, cylinder: bool = False, exclude=None, radii=None) -> Ragged:
         """Scene points within `radius` of each centre (strictly, as Open3D), as a `Ragged`.
 
         Parameters
@@ -155,6 +155,9 @@ class Scene:
             Measure the distance perpendicular to `up` only.
         exclude : (N,) bool, optional
             Points never returned (the unavailable ones).
+        radii : (K,), optional
+            A smaller radius per centre (at most `radius`): row k keeps the points closer than
+            ``radii[k]``. The search itself runs at `radius`, whose index is cached.
         """
         import open3d as o3d
 
@@ -168,6 +171,12 @@ class Scene:
         owner = np.repeat(np.arange(k, dtype=np.int64), np.diff(splits))
         if exclude is not None:
             keep = ~exclude[idx]
+            idx, owner = idx[keep], owner[keep]
+        if radii is not None:
+            radii = np.asarray(radii, dtype=np.float64).reshape(k)
+            data = self.flat(self.points[idx]) if cylinder else self.points[idx]
+            gap = data.astype(np.float64) - query[owner]
+            keep = np.einsum("ij,ij->i", gap, gap) < radii[owner] ** 2
             idx, owner = idx[keep], owner[keep]
         # Open3D orders a row by distance; sort by index so that every later reduction (sampling,
         # IoU) runs in an order that depends on the point set alone.
