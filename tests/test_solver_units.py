@@ -331,6 +331,8 @@ def test_every_shipped_preset_loads_and_mirrors_the_reference():
     assert mug.init_count == (400,) and mug.init_radius == 0.07 and mug.sdf_th == (0.1, 0.07)
     # not the authors' (0.11 m, radial 0.03-0.08 m): mugs up to 18 cm across with the handle
     assert mug.error_radius == 0.14 and mug.scale_radial == (0.03, 0.13)
+    # a speed setting that leaves every result as it is (test_segment), in every preset
+    assert all(load_preset(name).gradient_band for name in preset_names())
     assert load_preset("mug_synthetic").sdf_th == (0.1, 0.1)
     scannet = load_preset("chair_scannet")
     assert scannet.init_crop == "cylinder" and scannet.episodes == 3 and scannet.orientation_range == (0, 35)

@@ -40,3 +40,4 @@ orientation_range: [0.0, 180.0]
 confidence_coverage_th: 0.4
 mesh_resolution: 128
 mesh_coarse: 32
+gradient_band: true           # speed, same result: SDF gradients only where |sdf| is near enough for an angle to count

@@ -43,3 +43,4 @@ mesh_resolution: 128
 mesh_coarse: 32
 component_seeds: true        # not the authors': one extra proposal per object standing apart (solver/support.py)
 mask_completion: 0.3         # not the authors': masks grow over attached points this near the reconstruction
+gradient_band: true           # speed, same result: SDF gradients only where |sdf| is near enough for an angle to count
