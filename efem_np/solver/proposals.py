@@ -179,9 +179,14 @@ class Scene:
             keep = np.einsum("ij,ij->i", gap, gap) < radii[owner] ** 2
             idx, owner = idx[keep], owner[keep]
         # Open3D orders a row by distance; sort by index so that every later reduction (sampling,
-        # IoU) runs in an order that depends on the point set alone.
-        ragged, _ = Ragged.from_rows(owner, idx, k)
-        return ragged
+        # IoU) runs in an order that depends on the point set alone. One sort of (row, index) keys
+        # gives what Ragged.from_rows's lexsort gives, several times faster.
+        n = max(len(self), 1)
+        keys = owner * n + idx
+        keys.sort()
+        offsets = np.zeros(k + 1, dtype=np.int64)
+        np.cumsum(np.bincount(owner, minlength=k), out=offsets[1:])
+        return Ragged(offsets, keys % n)
 
 
 @dataclass
