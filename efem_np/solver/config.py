@@ -151,9 +151,10 @@ class SolverConfig:
         Speed, not in the authors' method (0: off): the E-step neighbourhood of a proposal of scale
         s is cut to the ball (or cylinder) of radius ``min(error_radius, neighbourhood_scale · s)``,
         i.e. to canonical distance `neighbourhood_scale` from its centre. A shape fits in the unit
-        cube of the canonical frame (|q| ≤ 0.87), so beyond about 1.2 a trained prior's SDF is
-        farther from 0 than any threshold and those points carry no weight; a prior that puts
-        surface out there does so where it was never trained.
+        cube of the canonical frame (|q| ≤ 0.87), and beyond about 1.2 a trained prior's SDF is
+        almost never within a threshold, so these points carry almost no weight. Almost: the
+        few that do change a solve's random course, so results differ from the full
+        neighbourhood's, and no preset uses it until the benchmark says by how much.
     gradient_band : bool
         Speed (False: the authors' computation): evaluate the SDF gradient, whose reverse pass is
         about half of the decoder's work, only at neighbourhood points with |sdf| no larger than
