@@ -107,7 +107,7 @@ class Decoder:
         """Signed distance and its exact gradient ∂sdf/∂x (world frame), same layouts as `sdf`.
 
         With `band`, the gradient is computed only where |sdf| ≤ `band` and is NaN elsewhere: the
-        reverse pass, about half of the cost, then runs on those queries alone. The SDF and the
+        reverse pass, the larger part of the cost, then runs on those queries alone. The SDF and the
         gradients that are computed are the same as without it.
 
         Returns

@@ -157,7 +157,7 @@ class SolverConfig:
         neighbourhood's, and no preset uses it until the benchmark says by how much.
     gradient_band : bool
         Speed (False: the authors' computation): evaluate the SDF gradient, whose reverse pass is
-        about half of the decoder's work, only at neighbourhood points with |sdf| no larger than
+        most of the decoder's work, only at neighbourhood points with |sdf| no larger than
         the largest SDF threshold this step pairs with a normal angle (the weight's ``sdf_th``,
         ``stationary_sdf_th``, and ``output_sdf_th`` in the last step). Elsewhere the weight is at
         most e^-100 when computed, and is set to 0; no angle is read there.
