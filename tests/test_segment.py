@@ -346,8 +346,9 @@ def test_support_plane_points_take_e_step_weight_only_if_plane_weight(prior, sce
         assert max(iou(m, inst == g) for m in out.masks) > 0.8
 
 
-def test_gradient_band_changes_nothing_and_the_profile_counts_the_work(prior, scene, seg):
+def test_gradient_band_changes_nothing_and_the_profile_counts_the_work(prior, scene):
     pts, nrm, _ = scene
+    seg = efem_np.segment(pts, nrm, priors=(prior,), preset=dict(FAST, gradient_band=False), seed=0)
     band = efem_np.segment(pts, nrm, priors=(prior,), preset=dict(FAST, gradient_band=True), seed=0)
     assert np.array_equal(band.masks, seg.masks)
     np.testing.assert_allclose(band.scores, seg.scores, rtol=1e-6)
