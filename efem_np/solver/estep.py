@@ -116,7 +116,8 @@ def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: So
     nbr = scene.radius_search(np.asarray(latent.center), cfg.error_radius,
                               cylinder=cfg.init_crop == "cylinder", exclude=exclude, radii=radii)
     x = scene.points[nbr.index]
-    band = gradient_band(cfg, step, last_step) if cfg.gradient_band else None
+    limit = gradient_band(cfg, step, last_step)
+    band = limit if cfg.gradient_band else None
     if len(x):
         sdf, grad = prior.decoder.sdf_and_grad(latent, x, nbr.offsets, band=band)
     else:
@@ -127,7 +128,7 @@ def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: So
         off = weightless[nbr.index]
         w[off], inlier[off] = 0.0, False
     if stats is not None:
-        need = int(np.count_nonzero(np.abs(sdf) <= gradient_band(cfg, step, last_step)))
+        need = int(np.count_nonzero(np.abs(sdf) <= limit))
         stats.update(queries=len(x), in_band=need, gradients=len(x) if band is None else need,
                      weighted=int(inlier.sum()))
     inliers = np.bincount(nbr.owner(), inlier, minlength=len(pool))

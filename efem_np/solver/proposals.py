@@ -56,7 +56,11 @@ class Ragged:
         """Pack (owner, index) pairs in any order; returns the Ragged and the permutation applied."""
         owner = np.asarray(owner, dtype=np.int64)
         index = np.asarray(index, dtype=np.int64)
-        order = np.lexsort((index, owner))
+        # One stable sort of (row, index) keys: lexsort's permutation, about 3x faster. Indices may
+        # be negative (the joint step's background owner), hence the shift.
+        low = int(index.min(initial=0))
+        span = int(index.max(initial=low)) - low + 1
+        order = np.argsort(owner * span + (index - low), kind="stable")
         counts = np.bincount(owner, minlength=n_rows)
         offsets = np.zeros(n_rows + 1, dtype=np.int64)
         np.cumsum(counts, out=offsets[1:])
@@ -179,14 +183,9 @@ class Scene:
             keep = np.einsum("ij,ij->i", gap, gap) < radii[owner] ** 2
             idx, owner = idx[keep], owner[keep]
         # Open3D orders a row by distance; sort by index so that every later reduction (sampling,
-        # IoU) runs in an order that depends on the point set alone. One sort of (row, index) keys
-        # gives what Ragged.from_rows's lexsort gives, several times faster.
-        n = max(len(self), 1)
-        keys = owner * n + idx
-        keys.sort()
-        offsets = np.zeros(k + 1, dtype=np.int64)
-        np.cumsum(np.bincount(owner, minlength=k), out=offsets[1:])
-        return Ragged(offsets, keys % n)
+        # IoU) runs in an order that depends on the point set alone.
+        ragged, _ = Ragged.from_rows(owner, idx, k)
+        return ragged
 
 
 @dataclass
