@@ -14,11 +14,13 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, Sequence
 
-__all__ = ["default_threads", "run_pieces"]
+import numpy as np
+
+__all__ = ["usable_cores", "default_threads", "resolve_threads", "run_pieces"]
 
 
 def default_threads() -> int:
-    """Cores this process may use (``EFEM_NP_THREADS`` overrides)."""
+    """Threads to use when the caller names none: ``EFEM_NP_THREADS`` if set, else `usable_cores()`."""
     env = os.environ.get("EFEM_NP_THREADS")
     if env:
         try:
@@ -28,10 +30,24 @@ def default_threads() -> int:
         if value < 1:
             raise ValueError(f"EFEM_NP_THREADS must be a positive integer; got {env!r}")
         return value
+    return usable_cores()
+
+
+def usable_cores() -> int:
+    """Cores this process may run on (its CPU affinity where the OS has one), ignoring the override."""
     try:
-        return len(os.sched_getaffinity(0))
+        return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # macOS, Windows
         return os.cpu_count() or 1
+
+
+def resolve_threads(threads, name: str = "threads") -> int:
+    """`threads` checked as a positive int; None means `default_threads()`."""
+    if threads is None:
+        return default_threads()
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+        raise ValueError(f"The parameter `{name}` must be None or a positive int; got {threads!r}")
+    return int(threads)
 
 
 _CONTROLLER = None
