@@ -8,27 +8,22 @@ Open3D and torch are never imported here (torch only ever under `efem_np.train`)
 
 __version__ = "0.1.0"
 
-from .config import NetworkConfig
-from .nn import Decoder, Encoder, Latent, parameter_shapes, random_parameters
-from .nn.weights import WeightFile, WeightFileError, load_weights, read_header, save_weights
-from .prior import ShapePrior, load_prior, shipped_priors
+from .evaluate import evaluate
+from .io import read_points
+from .prior import ShapePrior, UnknownPriorError, load_prior, shipped_priors
+from .scenes import make_scene
 from .segmentation import Segmentation, segment
 
+# The pipeline a user runs, in its order. The network and weight-file internals live in
+# `efem_np.nn` and `efem_np.nn.weights`, the solver in `efem_np.solver`.
 __all__ = [
-    "NetworkConfig",
-    "Encoder",
-    "Decoder",
-    "Latent",
-    "parameter_shapes",
-    "random_parameters",
-    "WeightFile",
-    "WeightFileError",
-    "load_weights",
-    "read_header",
-    "save_weights",
-    "ShapePrior",
+    "read_points",
     "load_prior",
     "shipped_priors",
+    "ShapePrior",
+    "UnknownPriorError",
     "segment",
     "Segmentation",
+    "make_scene",
+    "evaluate",
 ]

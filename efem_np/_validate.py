@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 
 __all__ = ["PointArrays", "as_points", "as_point_cloud", "as_normals", "check_scalar", "check_choice",
-           "as_rotation", "as_rng"]
+           "as_rng"]
 
 _ZERO_NORMAL = 1e-6  # normals shorter than this are treated as missing
 
@@ -337,40 +337,6 @@ def check_choice(value, name: str, choices):
         listed = ", ".join(getattr(c, "__name__", None) or repr(c) for c in choices)
         _fail(name, f"one of {listed}", f"{value!r:.60}")
     return value
-
-
-def as_rotation(value, name: str = "rotation", *, dtype=np.float64, atol: float = 1e-4) -> np.ndarray:
-    """Coerce a rotation to a new ``(3, 3)`` matrix.
-
-    Parameters
-    ----------
-    value : array_like or scipy.spatial.transform.Rotation
-        A (3, 3) matrix with orthonormal rows and determinant +1, or a single scipy Rotation.
-    name : str
-    dtype : {np.float64, np.float32}
-    atol : float
-        Largest entry of ``|R^T R - I|`` and deviation of det(R) from +1 accepted.
-
-    Returns
-    -------
-    (3, 3) ndarray of `dtype`
-    """
-    dtype = _float_dtype(dtype)
-    if (type(value).__module__ or "").startswith("scipy.spatial.transform"):
-        value = value.as_matrix()
-    a = _as_array(value, name, "a (3, 3) rotation matrix")
-    if a.shape != (3, 3):
-        _fail(name, "a (3, 3) rotation matrix", _desc(a))
-    r = np.array(a, dtype=np.float64)
-    if not np.isfinite(r).all():
-        _fail(name, "a finite (3, 3) rotation matrix", "NaN or inf entries")
-    err = float(np.abs(r.T @ r - np.eye(3)).max())
-    if err > atol:
-        _fail(name, f"orthonormal (|R^T R - I| <= {atol:g})", f"a deviation of {err:.3g}")
-    det = float(np.linalg.det(r))
-    if abs(det - 1) > atol:
-        _fail(name, "a rotation (det = +1)", f"det = {det:.6g} (a reflection)")
-    return np.ascontiguousarray(r, dtype=dtype)
 
 
 def as_rng(seed) -> np.random.Generator:

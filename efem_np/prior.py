@@ -21,7 +21,7 @@ from .geometry import extract_surface
 from .nn import Decoder, Encoder, Latent
 from .nn.weights import WeightFile, load_weights
 
-__all__ = ["ShapePrior", "load_prior", "shipped_priors", "shipped_categories"]
+__all__ = ["ShapePrior", "UnknownPriorError", "load_prior", "shipped_priors", "shipped_categories"]
 
 # Half side of the mesh-extraction cube in canonical units: the training shapes fit in the unit
 # box [-0.5, 0.5]³ of their canonical frame, but a latent carries the object's world rotation, so
@@ -40,6 +40,19 @@ def shipped_categories() -> list[str]:
     return shipped_priors() + sorted(_shipped_categories())
 
 
+class UnknownPriorError(ValueError):
+    """A prior asked for by name that is neither shipped nor a file; `name` and `known` say which."""
+
+    def __init__(self, name: str, known):
+        self.name, self.known = name, list(known)
+        super().__init__(f"The parameter `name_or_path` must be {self.expected()}; got {name!r}")
+
+    def expected(self) -> str:
+        """What a prior name may be, as a phrase (callers that name their own argument reuse it)."""
+        return (f"a shipped prior or category ({', '.join(self.known) or 'none are shipped yet'}) or a path to "
+                f"a .npz weight file")
+
+
 def load_prior(name_or_path="mug", *, dtype=np.float32, threads: int | None = None) -> "ShapePrior":
     """Load a shipped prior by name ("mug", "chair", "kitchen") or any weight file by path.
 
@@ -54,10 +67,7 @@ def load_prior(name_or_path="mug", *, dtype=np.float32, threads: int | None = No
             covering = _covering_prior(path.name)
             if covering is not None:
                 return ShapePrior(load_weights(covering), dtype=dtype, threads=threads, category=path.name)
-            names = shipped_categories()
-            raise ValueError(f"The parameter `name_or_path` must be a shipped prior or category "
-                             f"({', '.join(names) or 'none are shipped yet'}) or a path to a .npz weight file; "
-                             f"got {os.fspath(name_or_path)!r}")
+            raise UnknownPriorError(os.fspath(name_or_path), shipped_categories())
         path = shipped
     return ShapePrior(load_weights(path), dtype=dtype, threads=threads)
 

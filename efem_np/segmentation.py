@@ -277,7 +277,7 @@ def _downsample(points: np.ndarray, normals: np.ndarray, max_points: int, up):
 
 
 def _load_priors(priors):
-    from .prior import ShapePrior, load_prior
+    from .prior import ShapePrior, UnknownPriorError, load_prior
 
     if isinstance(priors, (str, os.PathLike, ShapePrior)):
         priors = (priors,)
@@ -295,11 +295,9 @@ def _load_priors(priors):
         elif isinstance(item, (str, os.PathLike)):
             try:
                 prior = load_prior(item)
-            except ValueError as exc:
-                if "`name_or_path`" not in str(exc):
-                    raise
-                raise ValueError(f"The parameter `priors` names an unknown prior {os.fspath(item)!r}: "
-                                 + str(exc).split("; got")[0].split("must be ", 1)[-1]) from None
+            except UnknownPriorError as exc:
+                raise ValueError(f"The parameter `priors` names an unknown prior {exc.name!r}: "
+                                 + exc.expected()) from None
         else:
             raise TypeError(f"The parameter `priors` must hold prior names, paths or ShapePrior objects; got "
                             f"{type(item).__name__}")
@@ -425,8 +423,8 @@ def _rescaled_meshes(meshes, factor: float):
 DEFAULT_MAX_POINTS = 200_000
 
 
-def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress: bool = False,
-            up_axis: str = "z", max_points: int | None = DEFAULT_MAX_POINTS, callback=None, *,
+def segment(points, normals=None, *, priors=("mug",), preset=None, seed=0, progress: bool = False,
+            up_axis: str = "z", max_points: int | None = DEFAULT_MAX_POINTS, callback=None,
             units: str = "m") -> Segmentation:
     """Find every instance of the prior categories in a scene (EFEM, reference §3).
 
@@ -545,7 +543,7 @@ def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress
         configs = [c.replace(min_proposal_size=max(1, int(round(c.min_proposal_size * ratio)))) for c in configs]
     t_prepare = time.perf_counter() - start
 
-    result = solve(solve_pts, solve_nrm, prior_objs, configs, up=up, rng=rng, progress=progress, callback=callback)
+    result = solve(solve_pts, solve_nrm, prior_objs, configs, up=up, seed=rng, progress=progress, callback=callback)
 
     k = len(result.scores)
     # Most confident first; ties keep the acceptance order (stable sort).
@@ -575,6 +573,6 @@ def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress
                                     for i in rank],
                         rotations=result.rotations[rank], translations=result.translations[rank] * to_input,
                         scales=result.scales[rank] * to_input, bbox_extents=result.bbox_extents[rank] * to_input,
-                        stationarity=result.s1[rank], coverage=result.coverage[rank], points=raw_points,
+                        stationarity=result.stationarity[rank], coverage=result.coverage[rank], points=raw_points,
                         meshes=meshes, timings=timings, active_counts=result.active_counts,
                         step_profile=result.step_profile, notes=notes)

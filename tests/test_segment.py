@@ -171,9 +171,9 @@ def test_similarity_transform_moves_poses_and_keeps_masks(prior, scene):
     cfg = load_preset("mug", FAST)
     r = Rotation.from_euler("xyz", [30, -50, 110], degrees=True).as_matrix()
     s, t = 2.5, np.array([3.0, -1.0, 0.7])
-    base = solve(pts, nrm, [prior], [cfg], up=(0, 0, 1), rng=np.random.default_rng(0))
+    base = solve(pts, nrm, [prior], [cfg], up=(0, 0, 1), seed=0)
     moved = solve((s * pts.astype(np.float64) @ r.T + t).astype(np.float32), (nrm @ r.T).astype(np.float32),
-                  [prior], [cfg.scaled(s)], up=r[:, 2], rng=np.random.default_rng(0))
+                  [prior], [cfg.scaled(s)], up=r[:, 2], seed=0)
     assert len(base.masks) == len(moved.masks) == 3
     n = len(pts)
     for k in range(3):

@@ -244,8 +244,8 @@ def test_one_surface_rule_against_a_brute_force_count():
 def test_joint_sampling_shares_points_by_score_times_weight():
     # Point 0 is claimed by both proposals: S·W = 0.3 vs 0.1 (Ω tiny), so A owns it 3/4 of the time.
     rows_a, rows_b = ragged([[0, 1]]), ragged([[0, 2]])
-    a = Pool(0, np.array([0]), rows_a, np.array([1.0, 1.0]), s1=np.array([0.3]))
-    b = Pool(1, np.array([1]), rows_b, np.array([1.0, 1.0]), s1=np.array([0.1]))
+    a = Pool(0, np.array([0]), rows_a, np.array([1.0, 1.0]), stationarity=np.array([0.3]))
+    b = Pool(1, np.array([1]), rows_b, np.array([1.0, 1.0]), stationarity=np.array([0.1]))
     share = []
     for seed in range(400):
         sa, sb = sample_joint([a, b], 3, [50, 50], 1e-9, np.random.default_rng(seed))
@@ -256,7 +256,7 @@ def test_joint_sampling_shares_points_by_score_times_weight():
 
 def test_joint_sampling_gives_an_unowned_proposal_its_best_free_point():
     rows = ragged([[0, 1, 2]])
-    pool = Pool(0, np.array([0]), rows, np.array([1e-12, 3e-12, 2e-12]), s1=np.array([1.0]))
+    pool = Pool(0, np.array([0]), rows, np.array([1e-12, 3e-12, 2e-12]), stationarity=np.array([1.0]))
     (samples,) = sample_joint([pool], 3, [20], 1.0, np.random.default_rng(0))   # Ω dwarfs S·W
     assert np.all(samples == 1)
 

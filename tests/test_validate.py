@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from efem_np._validate import (as_normals, as_point_cloud, as_points, as_rng, as_rotation, check_choice,
+from efem_np._validate import (as_normals, as_point_cloud, as_points, as_rng, check_choice,
                                check_scalar)
 
 
@@ -260,26 +260,6 @@ def test_check_choice():
         check_choice(True, "level", (0, 1))
     with pytest.raises(ValueError, match="The parameter `mode` must be one of 'a', 'b'; got array"):
         check_choice(np.array(["a", "b"]), "mode", ("a", "b"))
-
-
-def test_as_rotation():
-    r = Rotation.from_euler("xyz", [10, 20, 30], degrees=True)
-    src = r.as_matrix()
-    out = as_rotation(src)
-    np.testing.assert_array_equal(out, src)
-    out[:] = 0
-    assert np.abs(src).sum() > 0
-    np.testing.assert_allclose(as_rotation(r), src)
-    assert as_rotation(src.astype(np.float32), dtype=np.float32).dtype == np.float32
-    with pytest.raises(ValueError, match=r"The parameter `R` must be a \(3, 3\) rotation matrix; got shape \(4, 4\)"):
-        as_rotation(np.eye(4), "R")
-    with pytest.raises(ValueError, match=r"`rotation` must be orthonormal \(\|R\^T R - I\| <= 0.0001\); got a "
-                                         r"deviation of 3"):
-        as_rotation(2 * np.eye(3))
-    with pytest.raises(ValueError, match=r"`rotation` must be a rotation \(det = \+1\); got det = -1 \(a reflection\)"):
-        as_rotation(np.diag([1.0, 1.0, -1.0]))
-    with pytest.raises(ValueError, match=r"must be a finite \(3, 3\) rotation matrix; got NaN or inf"):
-        as_rotation(np.full((3, 3), np.nan))
 
 
 def test_as_rng():

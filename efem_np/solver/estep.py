@@ -136,5 +136,5 @@ def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: So
         inliers = np.rint(inliers / cfg.coarse_fraction)
     out = dataclasses.replace(pool, support=nbr, weight=w, latent=latent, samples=samples,
                               sdf=np.asarray(sdf, np.float32), deg=deg, inliers=inliers.astype(np.int64))
-    out.s1 = stationary_score(out, samples, cfg)
+    out.stationarity = stationary_score(out, samples, cfg)
     return out

@@ -28,7 +28,7 @@ def sample_joint(pools: list[Pool], n_points: int, n_samples: list[int], omega: 
     Parameters
     ----------
     pools : list of Pool
-        All priors' pools, each with ``support``, ``weight`` and ``s1`` from the latest step.
+        All priors' pools, each with ``support``, ``weight`` and ``stationarity`` from the latest step.
     n_points : int
         Scene size N.
     n_samples : list of int
@@ -51,7 +51,8 @@ def sample_joint(pools: list[Pool], n_points: int, n_samples: list[int], omega: 
     owners = np.concatenate([p.support.owner() + first[i] for i, p in enumerate(pools)])
     weights = np.concatenate([np.asarray(p.weight, np.float64) for p in pools])
     # Proposals fresh from initialisation (phase 1 of zero steps) have no S1 yet: weight them by W alone.
-    scores = np.concatenate([np.ones(len(p)) if p.s1 is None else np.asarray(p.s1, np.float64) for p in pools])
+    scores = np.concatenate([np.ones(len(p)) if p.stationarity is None else np.asarray(p.stationarity, np.float64)
+                             for p in pools])
     value = scores[owners] * weights
     # One row per scene point: a background entry (owner −1, weight Ω) then its proposals.
     row_points = np.concatenate([np.arange(n_points, dtype=np.int64), points])

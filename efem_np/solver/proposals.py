@@ -209,7 +209,7 @@ class Pool:
         Scene indices drawn by the latest M-step.
     sdf, deg : (T,) float32 or None
         The latest E-step's network SDF (canonical units) and normal angle (degrees) on the support.
-    s1 : (K,) float64
+    stationarity : (K,) float64
         Stationarity score of the latest step.
     inliers : (K,) int64
         Inlier count of the latest step.
@@ -225,7 +225,7 @@ class Pool:
     samples: np.ndarray | None = None
     sdf: np.ndarray | None = None
     deg: np.ndarray | None = None
-    s1: np.ndarray | None = None
+    stationarity: np.ndarray | None = None
     inliers: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
 
@@ -241,7 +241,7 @@ class Pool:
         per_entry = {k: (None if getattr(self, k) is None else getattr(self, k)[entries])
                      for k in ("weight", "sdf", "deg")}
         per_row = {k: (None if getattr(self, k) is None else getattr(self, k)[rows])
-                   for k in ("ids", "samples", "s1", "inliers")}
+                   for k in ("ids", "samples", "stationarity", "inliers")}
         extra = {k: ([v[i] for i in rows] if isinstance(v, list) else v[rows]) for k, v in self.extra.items()}
         return dataclasses.replace(self, support=support, latent=None if self.latent is None else self.latent[rows],
                                    extra=extra, **per_entry, **per_row)

@@ -57,14 +57,14 @@ def _intersections(masks):
     return inter, np.diag(inter).copy()
 
 
-def duplicate_keep(masks, s1: np.ndarray, iou_th: float) -> np.ndarray:
+def duplicate_keep(masks, stationarity: np.ndarray, iou_th: float) -> np.ndarray:
     """(K,) bool: the proposals that survive duplicate removal (see the module docstring)."""
     k = masks.shape[0]
     active = np.ones(k, dtype=bool)
     if k < 2:
         return active
     inter, size = _intersections(masks)
-    s1 = np.asarray(s1, dtype=np.float64)
+    stationarity = np.asarray(stationarity, dtype=np.float64)
     for i in range(k):
         if not active[i]:
             continue
@@ -72,7 +72,7 @@ def duplicate_keep(masks, s1: np.ndarray, iou_th: float) -> np.ndarray:
         group = np.flatnonzero(active & (iou >= iou_th))
         if len(group) > 1:
             active[group] = False
-            active[group[int(np.argmax(s1[group]))]] = True
+            active[group[int(np.argmax(stationarity[group]))]] = True
     return active
 
 

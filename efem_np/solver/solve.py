@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._validate import as_rng
 from .config import SolverConfig
 from .estep import e_step
 from .joint import sample_joint
@@ -61,7 +62,7 @@ class SolverResult:
     ----------
     masks : list of (M_k,) int64
         Scene indices of each instance's output mask.
-    scores, s1, coverage : (K,) float64
+    scores, stationarity, coverage : (K,) float64
         Confidence C, stationarity S1 and coverage S2.
     prior_index : (K,) int64
     rotations : (K, 3, 3), translations : (K, 3), scales : (K,), bbox_extents : (K, 3)
@@ -83,7 +84,7 @@ class SolverResult:
 
     masks: list = field(default_factory=list)
     scores: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    s1: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    stationarity: np.ndarray = field(default_factory=lambda: np.zeros(0))
     coverage: np.ndarray = field(default_factory=lambda: np.zeros(0))
     prior_index: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     rotations: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
@@ -149,7 +150,7 @@ def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_s
     if not fit.all():
         pool, samples, latent = pool.take(fit), samples[fit], latent[fit]
         if not len(pool):
-            return dataclasses.replace(pool, latent=None, inliers=np.zeros(0, np.int64), s1=np.zeros(0))
+            return dataclasses.replace(pool, latent=None, inliers=np.zeros(0, np.int64), stationarity=np.zeros(0))
     start = time.perf_counter()
     with timer("estep"):
         out = e_step(scene, prior, pool, latent, samples, cfg, step, unavailable, last_step=last_step,
@@ -158,7 +159,7 @@ def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_s
     return out
 
 
-def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, progress: bool = False,
+def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progress: bool = False,
           callback=None) -> SolverResult:
     """Run EFEM on one scene.
 
@@ -172,7 +173,8 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
         One per prior.
     up : (3,)
         The scene's up direction (cylinder crops, orientation check).
-    rng : np.random.Generator
+    seed : int, np.random.Generator or None
+        The randomness of proposals and samples (a Generator is used as is, its state shared).
     progress : bool
         A tqdm bar on stderr over the EM steps.
     callback : callable, optional
@@ -195,7 +197,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
 
     if len(priors) != len(configs) or not priors:
         raise ValueError("solve needs one SolverConfig per prior and at least one prior")
-    rng = np.random.default_rng(0) if rng is None else rng
+    rng = as_rng(seed)
     timer = _Timer()
     scene = Scene(points, normals, up)
     n = len(scene)
@@ -260,7 +262,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
                         pool = pool.take(remove_small(pool, cfg.min_proposal_size))
                         if len(pool) > 1:
                             masks = mask_matrix([pool], cfg.dedup_sdf_th, n)
-                            pool = pool.take(duplicate_keep(masks, pool.s1, cfg.dedup_iou))
+                            pool = pool.take(duplicate_keep(masks, pool.stationarity, cfg.dedup_iou))
                     pools[i] = pool
                 notify("removal", episode=episode, step=step, pools=list(pools))
                 result.active_counts.append((step, [len(p) for p in pools]))
@@ -313,7 +315,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
                     confidence = _confidence(pool, cfg)
                     for k in range(len(pool)):
                         candidates.append(dict(id=int(pool.ids[k]), mask=pool.support.index[inside & (own == k)],
-                                               score=float(confidence[k]), s1=float(pool.s1[k]),
+                                               score=float(confidence[k]), stationarity=float(pool.stationarity[k]),
                                                coverage=float(pool.extra["coverage"][k]),
                                                prior_index=pool.prior_index,
                                                rotation=pool.extra["rotation"][k],
@@ -334,7 +336,8 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), rng=None, pro
         bar.close()
 
     result.masks = [a["mask"] for a in accepted]
-    for name, key in (("scores", "score"), ("s1", "s1"), ("coverage", "coverage"), ("scales", "scale")):
+    for name, key in (("scores", "score"), ("stationarity", "stationarity"), ("coverage", "coverage"),
+                      ("scales", "scale")):
         setattr(result, name, np.array([a[key] for a in accepted], dtype=np.float64))
     result.prior_index = np.array([a["prior_index"] for a in accepted], dtype=np.int64)
     result.rotations = np.array([a["rotation"] for a in accepted], dtype=np.float64).reshape(-1, 3, 3)
@@ -365,7 +368,7 @@ def _drop_failed(pools):
 def _confidence(pool: Pool, cfg: SolverConfig) -> np.ndarray:
     """C = S1 · min(S2, δ_C) / δ_C of every proposal of a rejected pool."""
     d = cfg.confidence_coverage_th
-    return np.asarray(pool.s1, np.float64) * np.minimum(np.asarray(pool.extra["coverage"], np.float64), d) / d
+    return np.asarray(pool.stationarity, np.float64) * np.minimum(np.asarray(pool.extra["coverage"], np.float64), d) / d
 
 
 def _merge_one_surface(candidates: list, joint: SolverConfig) -> list:
@@ -389,8 +392,8 @@ def _joint_removal(pools, joint: SolverConfig, n_points: int):
     if sum(sizes) < 2:
         return pools
     masks = mask_matrix(pools, joint.joint_dedup_sdf_th, n_points)
-    s1 = np.concatenate([p.s1 for p in pools])
-    keep = duplicate_keep(masks, s1, joint.joint_dedup_iou)
+    stationarity = np.concatenate([p.stationarity for p in pools])
+    keep = duplicate_keep(masks, stationarity, joint.joint_dedup_iou)
     keep = inclusion_keep(masks, keep, joint.inclusion_th)
     bounds = np.cumsum([0] + sizes)
     return [p.take(keep[bounds[i]:bounds[i + 1]]) for i, p in enumerate(pools)]
