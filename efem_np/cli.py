@@ -818,6 +818,7 @@ def _add_bench(subparsers) -> None:
 
 
 def _cmd_bench(args) -> int:
+    import json
     from pathlib import Path
 
     from . import bench
@@ -860,10 +861,11 @@ def _cmd_bench(args) -> int:
         for s in sets:
             print(f"{s.source}/{s.name}" + (f" ({len(s.files)} scenes)" if s.files else ""))
         return 0
-    report = bench._run_suite(args.out, quick=args.quick, scenes_per_setup=args.scenes_per_setup, setups=args.setups,
-                              methods=methods, meshes=meshes, dev_scenes=dev, seed=args.seed, priors=priors or None,
-                              efem_settings=settings or None, timeout=args.timeout, progress=not args.quiet,
-                              readme=args.readme, pictures=not args.no_pictures)
+    bench.run_suite(args.out, quick=args.quick, scenes_per_setup=args.scenes_per_setup, setups=args.setups,
+                    methods=methods, meshes=meshes, dev_scenes=dev, seed=args.seed, priors=priors or None,
+                    efem_settings=settings or None, timeout=args.timeout, progress=not args.quiet,
+                    readme=args.readme, pictures=not args.no_pictures)
+    report = json.loads((Path(args.out) / "bench.json").read_text(encoding="utf-8"))  # the notes and counts too
     for note in report["notes"]:
         print(f"{PROG} bench: {note}", file=sys.stderr)
     print((Path(args.out) / "bench.md").read_text(encoding="utf-8"))

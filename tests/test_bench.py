@@ -14,6 +14,8 @@ from pathlib import Path
 import pytest
 
 from efem_np import bench, cli
+from efem_np.bench import records, scoring, suite
+from efem_np.bench.report import paper_table
 from efem_np._resources import shipped_weights_dir
 
 DEV = Path(__file__).resolve().parents[2] / "shared" / "data" / "scenes"
@@ -137,7 +139,7 @@ def test_rerun_skips_finished_work(quick, tmp_path):
 
 def test_missing_prior_is_a_row_not_a_crash(quick, tmp_path, monkeypatch):
     out = _copy(quick, tmp_path)
-    monkeypatch.setattr(bench, "_shipped_priors", lambda: [])
+    monkeypatch.setattr(suite, "_shipped_priors", lambda: [])
     bench.run_suite(out, quick=True)
     report = _strict_json(out / "bench.json")
     ef, db = _row(report, "efem"), _row(report, "dbscan")
@@ -191,7 +193,7 @@ def test_means_skip_sets_without_numbers():
     rows = [{"source": "generated", "method": "efem", "ap": 0.5, "ap50": 0.6, "ap25": 0.7},
             {"source": "generated", "method": "efem", "ap": None, "ap50": None, "ap25": None},
             {"source": "generated", "method": "dbscan", "ap": math.nan, "ap50": math.nan, "ap25": math.nan}]
-    means = {m["method"]: m for m in bench._means(rows)}
+    means = {m["method"]: m for m in scoring.means(rows)}
     assert means["efem"] == {"source": "generated", "method": "efem", "sets": 1, "of": 2, "ap": 0.5, "ap50": 0.6,
                              "ap25": 0.7}
     assert means["dbscan"]["sets"] == 0 and means["dbscan"]["ap"] is None
@@ -207,12 +209,12 @@ def test_paper_table_sets_our_rows_beside_the_papers_figures():
                        # a range-end set of the same category and setup is not the paper's set
                        row("meshes", "mug", "pile", "efem", 0.2, 0.3, suffix="_wide"),
                        row("dev", "mug", "z", "efem", 0.9, 1.0)]}
-    lines = bench._paper_table(report)
+    lines = paper_table(report)
     table = [line for line in lines if line.startswith("| mug")]
     # only the sets with a real-mesh or generated row; the dev scenes are not the paper's kind of set
     assert table == ["| mug_pile | 68.2 / 96.8 | 50.0 / 75.0 | - | 10.0 / 20.0 |"]
-    assert bench._paper_table({"rows": [row("meshes", "mug", "pile", "dbscan", 0.1, 0.2)]}) == []
-    assert bench._paper_table({"rows": [row("dev", "mug", "z", "efem", 0.9, 1.0)]}) == []
+    assert paper_table({"rows": [row("meshes", "mug", "pile", "dbscan", 0.1, 0.2)]}) == []
+    assert paper_table({"rows": [row("dev", "mug", "z", "efem", 0.9, 1.0)]}) == []
 
 
 @pytest.mark.parametrize("kwargs, exc, message", [
@@ -278,7 +280,7 @@ def test_range_end_sets_make_their_scenes_at_the_range_end(capsys, tmp_path):
     assert capsys.readouterr().out.split() == ["generated/mug_z_wide", "generated/mug_pile_wide",
                                                "generated/bowl_pile_wide"]
     sets = bench.select_sets(bench.suite_sets(), "mug_z,mug_z_wide")
-    plan = bench._plan(tmp_path, sets, 1, 0, False, None)
+    plan = suite.scene_plan(tmp_path, sets, 1, 0, False, None)
     (plain, [(path_z, spec_z)]), (wide, [(path_w, spec_w)]) = plan
     assert (plain.name, wide.name) == ("mug_z", "mug_z_wide") and path_z != path_w
     assert spec_z["settings"] == {} and spec_w["settings"] == {"size": [0.15, 0.19]}
@@ -295,7 +297,7 @@ def test_worker_peak_memory_is_its_own_not_the_parents():
 
     ballast = bytearray(256 * 2**20)
     ballast[::4096] = b"\1" * len(ballast[::4096])  # touch every page: the parent's peak grows by 256 MiB
-    code = "from efem_np._bench_worker import _peak_rss_mib; print(_peak_rss_mib())"
+    code = "from efem_np.bench.worker import _peak_rss_mib; print(_peak_rss_mib())"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     del ballast
     assert 1 < float(out) < 200
@@ -303,7 +305,7 @@ def test_worker_peak_memory_is_its_own_not_the_parents():
 
 def test_records_follow_the_effective_solver_settings():
     # a shipped preset edited after a record was made must not reuse that record
-    digest = bench._settings_digest
+    digest = records.settings_digest
     mug = digest(None, "mug", "mug")
     assert mug == digest({}, "mug", "mug") == digest(None, "runs/other.npz", "mug")
     assert mug != digest({"error_radius": 0.2}, "mug", "mug")

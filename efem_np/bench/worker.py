@@ -1,6 +1,7 @@
-"""One benchmark job in a process of its own: one method on one scene file (used by `efem_np.bench`).
+"""One benchmark job in a process of its own: one method on one scene file (`efem_np.bench.runner`
+starts one per scene and method).
 
-    python -m efem_np._bench_worker '<job JSON>'
+    python -m efem_np.bench.worker '<job JSON>'
 
 The job is a JSON object:
 
@@ -30,6 +31,8 @@ import time
 import traceback
 import warnings
 
+from .._errors import one_line
+
 
 def _peak_rss_mib() -> float | None:
     """This process's peak resident memory in MiB.
@@ -58,13 +61,13 @@ def run_job(job: dict) -> dict:
     """Run `job` (see the module docstring) and return its report; writes the result file."""
     import numpy as np  # noqa: F401  (imported before the clock starts, as the method needs it)
 
-    from .io import read_scene
+    from ..io import read_scene
 
     method = job["method"]
     if method == "efem":
-        from .segmentation import segment
+        from ..segmentation import segment
     elif method == "dbscan":
-        from .baseline import DBSCANConfig, dbscan_segment, write_baseline_result
+        from ..baseline import DBSCANConfig, dbscan_segment, write_baseline_result
     else:
         raise ValueError(f"unknown method {method!r}")
     import open3d  # noqa: F401  (both methods use it; its import is not part of their time)
@@ -99,11 +102,10 @@ def main(argv=None) -> int:
         report = run_job(job)
         code = 0
     except Exception as exc:  # noqa: BLE001  (any failure is this scene's result, recorded by the suite)
-        text = " ".join(str(exc).split()) or type(exc).__name__
-        report = {"status": "failed", "error": f"{type(exc).__name__}: {text}",
+        report = {"status": "failed", "error": one_line(exc, with_type=True),
                   "traceback": traceback.format_exc(limit=8), "peak_rss_mib": _peak_rss_mib()}
         code = 1
-    from .io import atomic_write
+    from ..io import atomic_write
 
     with atomic_write(job["report"], "w") as f:
         json.dump(report, f, indent=1, sort_keys=True)
