@@ -34,6 +34,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ._errors import one_line
+from ._parallel import usable_cores
+
 __all__ = ["BatchSummary", "find_scenes", "result_path", "segment_many"]
 
 log = logging.getLogger(__name__)
@@ -209,11 +212,6 @@ def _cached_prior(spec: str, threads):
         return _CACHE[key]
 
 
-def _one_line(exc: BaseException) -> str:
-    text = " ".join(line.strip() for line in str(exc).splitlines() if line.strip())
-    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
-
-
 def _segment_task(scene: str, result: str, priors, preset, seed, up_axis, mesh_dir, png, threads,
                   format: str = "npz") -> dict:
     """Segment one scene on a worker; never raises (an error becomes the returned record)."""
@@ -241,7 +239,7 @@ def _segment_task(scene: str, result: str, priors, preset, seed, up_axis, mesh_d
                       seconds=time.perf_counter() - start,
                       warnings=[str(w.message) for w in caught])
     except Exception as exc:  # noqa: BLE001 - any failure of one scene is that scene's record
-        record.update(status="failed", error=_one_line(exc), seconds=time.perf_counter() - start)
+        record.update(status="failed", error=one_line(exc, with_type=True), seconds=time.perf_counter() - start)
     try:
         from distributed import get_worker
 
@@ -361,7 +359,7 @@ def segment_many(paths, priors=("mug",), *, out_dir, client=None, n_workers: int
             summary.skipped.append({"scene": str(scene), "result": str(target)})
         else:
             todo.append((scene, rel, target))
-    workers = n_workers or _cores()
+    workers = n_workers or usable_cores()
     if todo:
         client_obj, cluster, own = _connect(client, workers, threads_per_worker)
         try:
@@ -383,7 +381,7 @@ def segment_many(paths, priors=("mug",), *, out_dir, client=None, n_workers: int
                         record = fut.result()
                     except Exception as exc:  # noqa: BLE001 - a worker died (KilledWorker) or the task was lost
                         record = {"scene": str(scene), "result": str(target), "status": "failed",
-                                  "error": _one_line(exc)}
+                                  "error": one_line(exc, with_type=True)}
                     (summary.done if record.get("status") == "done" else summary.failed).append(record)
                     if record.get("status") != "done":
                         log.warning("segment-many: %s failed: %s", scene, record.get("error"))
@@ -410,10 +408,3 @@ def _worker_count(client) -> int:
     except TypeError:
         info = client.scheduler_info()
     return len(info.get("workers", {}))
-
-
-def _cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:
-        return os.cpu_count() or 1

@@ -18,6 +18,8 @@ import argparse
 import os
 import sys
 
+from ._errors import one_line
+
 __all__ = ["main"]
 
 PROG = "efem-np"
@@ -28,12 +30,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
-
-
-def _one_line(exc: BaseException) -> str:
-    """The message of `exc` on one line (the lines of a multi-line message joined by spaces)."""
-    text = str(exc).strip() or type(exc).__name__
-    return " ".join(line.strip() for line in text.splitlines() if line.strip())
 
 
 # -- info ------------------------------------------------------------------------------------------
@@ -120,7 +116,7 @@ def _prior_lines(path, cards: bool = True) -> list[str]:
     # this file only, so one broken file does not hide the others.
     except Exception as exc:  # noqa: BLE001
         kind = "" if isinstance(exc, ValueError) else f"{type(exc).__name__}: "
-        return [f"{path.name}: error: {kind}{_one_line(exc)}"]
+        return [f"{path.name}: error: {kind}{one_line(exc)}"]
     return [lines[0]] + [f"  {line}" for line in lines[1:]]
 
 
@@ -129,6 +125,7 @@ def _cmd_info(args) -> int:
     import platform
 
     from . import __version__
+    from ._parallel import usable_cores
     from ._resources import shipped_weights_dir
 
     out = [f"efem_np {__version__}",
@@ -143,8 +140,7 @@ def _cmd_info(args) -> int:
     out.append(f"  {'torch':<13} " + (f"{torch} (training available)" if torch else
                                       "not installed (needed only to train priors: the 'train' extra)"))
 
-    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    out.append(f"CPU threads: {os.cpu_count()} ({usable} usable by this process)")
+    out.append(f"CPU threads: {os.cpu_count()} ({usable_cores()} usable by this process)")
 
     folder = shipped_weights_dir()
     files = sorted(folder.glob("*.npz")) if folder.is_dir() else []
@@ -604,22 +600,10 @@ def _add_eval(subparsers) -> None:
     p.set_defaults(func=_cmd_eval)
 
 
-def _json_safe(value):
-    """NaN becomes null, so the JSON line is strict JSON."""
-    import math
-
-    if isinstance(value, float):
-        return None if math.isnan(value) else value
-    if isinstance(value, dict):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    return value
-
-
 def _cmd_eval(args) -> int:
     import json
 
+    from ._json import json_safe
     from .evaluate import evaluate_files, format_table
 
     if args.min_region < 0:
@@ -638,7 +622,7 @@ def _cmd_eval(args) -> int:
                                          for n, c in g["classes"].items()}}
                           for g in result["groups"]],
                "mean": result["mean"]}
-    print(json.dumps(_json_safe(summary), sort_keys=True))
+    print(json.dumps(json_safe(summary), sort_keys=True))
     return 0
 
 
@@ -666,6 +650,7 @@ def _cmd_explain(args) -> int:
     import json
     from dataclasses import asdict
 
+    from ._json import json_safe
     from .fates import FATES, explain, format_fates, summarise
     from .io import atomic_write
 
@@ -689,8 +674,8 @@ def _cmd_explain(args) -> int:
 
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         with atomic_write(args.json, "w") as fh:
-            json.dump(_json_safe({"scenes": rows, "summary": total}), fh, indent=1)
-    print(json.dumps(_json_safe(total), sort_keys=True))
+            json.dump(json_safe({"scenes": rows, "summary": total}), fh, indent=1)
+    print(json.dumps(json_safe(total), sort_keys=True))
     return 0
 
 
@@ -890,7 +875,7 @@ class _one_line_warnings:
         self._saved = warnings.showwarning
 
         def show(message, category, filename, lineno, file=None, line=None):
-            print(f"{PROG}: warning: {_one_line(message) if isinstance(message, BaseException) else message}",
+            print(f"{PROG}: warning: {one_line(message) if isinstance(message, BaseException) else message}",
                   file=sys.stderr if file is None else file)
 
         warnings.showwarning = show
@@ -957,7 +942,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, TypeError, FileNotFoundError, MissingExtraError) as exc:
         if args.traceback:
             raise
-        print(f"{PROG}: error: {_one_line(exc)}", file=sys.stderr)
+        print(f"{PROG}: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
