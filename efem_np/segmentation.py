@@ -179,7 +179,9 @@ class Segmentation:
         return scene
 
     def save(self, path, *, mesh_dir=None) -> None:
-        """Write the result file (``efem_np.io.write_result``); with `mesh_dir`, also one PLY per instance."""
+        """Write the result file (``efem_np.io.write_result``); with `mesh_dir`, also one PLY per instance.
+
+        `Segmentation.load` reads both back."""
         from .io import write_result
 
         write_result(path, labels=self.labels, masks=self.masks, scores=self.scores, categories=self.categories,
@@ -188,6 +190,64 @@ class Segmentation:
                      score_coverage=self.coverage)
         if mesh_dir is not None:
             self.save_meshes(mesh_dir, stem=Path(os.fspath(path)).stem)
+
+    @classmethod
+    def load(cls, path, *, mesh_dir=None) -> "Segmentation":
+        """Read a result file: what `save` writes (also ``efem-np segment`` and ``efem-np baseline``).
+
+        Parameters
+        ----------
+        path : str or path-like
+            The result file (.npz, the result-file contract, checked by `efem_np.io.read_result`).
+        mesh_dir : str or path-like, optional
+            The folder `save` wrote the meshes to (``--mesh-dir``): its
+            ``<stem>_<k:03d>_<category>.ply`` files become `meshes` (their vertices rounded to
+            float32, as PLY stores them). Default: no meshes.
+
+        Returns
+        -------
+        Segmentation
+            The file's fields; ``stationarity`` and ``coverage`` from ``score_stationary`` and
+            ``score_coverage`` where the file holds them, else zeros (the baseline's files). It
+            holds no points (a result file stores none) and no timings.
+
+        Raises
+        ------
+        FileNotFoundError
+            If the file, or with `mesh_dir` one of its meshes, does not exist.
+        ValueError
+            If it is not a readable .npz or breaks the contract; the message names the file and
+            the field.
+        """
+        from .io import read_result
+
+        fields = read_result(path)
+        where = f"result file {str(Path(os.fspath(path)))!r}"
+        k = len(fields["scores"])
+        factors = {}
+        for attr, key in (("stationarity", "score_stationary"), ("coverage", "score_coverage")):
+            if key in fields:
+                a = np.asarray(fields[key])
+                if a.shape != (k,) or a.dtype.kind not in "fiu":
+                    raise ValueError(f"{where}: `{key}` must be ({k},) numbers, one per instance; got shape "
+                                     f"{a.shape} of {a.dtype}")
+                factors[attr] = a
+        meshes = None
+        if mesh_dir is not None:
+            import trimesh
+
+            folder, stem = Path(os.fspath(mesh_dir)), Path(os.fspath(path)).stem
+            meshes = []
+            for i, category in enumerate(fields["categories"]):
+                target = folder / f"{stem}_{i:03d}_{category}.ply"
+                if not target.is_file():
+                    raise FileNotFoundError(f"{where}: instance {i} has no mesh {str(target)!r} (written by "
+                                            f"save(..., mesh_dir=) or --mesh-dir)")
+                meshes.append(trimesh.load(target, file_type="ply", force="mesh", process=False))
+        return cls(labels=fields["labels"], masks=fields["masks"], scores=fields["scores"],
+                   categories=fields["categories"], rotations=fields["rotations"],
+                   translations=fields["translations"], scales=fields["scales"],
+                   bbox_extents=fields["bbox_extents"], meshes=meshes, **factors)
 
     def save_scannet(self, folder, scene_id: str, *, mesh_dir=None) -> Path:
         """Write the instances in the ScanNet instance benchmark's layout (`efem_np.scannet.write_submission`):

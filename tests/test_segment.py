@@ -103,6 +103,47 @@ def test_to_open3d_and_save_roundtrip(seg, tmp_path):
     assert len(list((tmp_path / "meshes").glob("r_*_sphere.ply"))) == 3
 
 
+def test_load_reads_what_save_writes(seg, tmp_path):
+    seg.save(tmp_path / "r.npz", mesh_dir=tmp_path / "meshes")
+    back = efem_np.Segmentation.load(tmp_path / "r.npz")
+    for key in ("labels", "masks", "scores", "categories", "rotations", "translations", "scales", "bbox_extents",
+                "stationarity", "coverage"):
+        np.testing.assert_array_equal(getattr(back, key), getattr(seg, key), err_msg=key)
+        assert getattr(back, key).dtype == getattr(seg, key).dtype, key
+    assert back.meshes == [] and back.points is None and len(back) == len(seg)
+    # saved again, the same arrays
+    back.save(tmp_path / "again.npz")
+    first, second = efem_np.io.read_result(tmp_path / "r.npz"), efem_np.io.read_result(tmp_path / "again.npz")
+    assert sorted(first) == sorted(second)
+    for key in first:
+        np.testing.assert_array_equal(first[key], second[key], err_msg=key)
+    with_meshes = efem_np.Segmentation.load(tmp_path / "r.npz", mesh_dir=tmp_path / "meshes")
+    assert len(with_meshes.meshes) == len(seg)
+    for got, want in zip(with_meshes.meshes, seg.meshes):
+        np.testing.assert_array_equal(got.faces, want.faces)
+        np.testing.assert_array_equal(got.vertices, want.vertices.astype(np.float32))   # PLY holds float32
+    assert len(with_meshes.to_trimesh().geometry) == len(seg)
+
+
+def test_load_says_what_is_wrong_with_a_bad_file(seg, tmp_path):
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        efem_np.Segmentation.load(tmp_path / "nope.npz")
+    (tmp_path / "text.npz").write_text("not a zip")
+    with pytest.raises(ValueError, match="text.npz.* is not a readable .npz"):
+        efem_np.Segmentation.load(tmp_path / "text.npz")
+    fields = {"labels": seg.labels, "masks": seg.masks, "categories": seg.categories, "rotations": seg.rotations,
+              "translations": seg.translations, "scales": seg.scales, "bbox_extents": seg.bbox_extents}
+    np.savez(tmp_path / "no_scores.npz", **fields)
+    with pytest.raises(ValueError, match="no_scores.npz.*the result has no `scores`"):
+        efem_np.Segmentation.load(tmp_path / "no_scores.npz")
+    np.savez(tmp_path / "short.npz", **fields, scores=seg.scores, score_stationary=np.zeros(len(seg) + 1))
+    with pytest.raises(ValueError, match=r"short.npz.*`score_stationary` must be \(3,\) numbers"):
+        efem_np.Segmentation.load(tmp_path / "short.npz")
+    seg.save(tmp_path / "r.npz")
+    with pytest.raises(FileNotFoundError, match="instance 0 has no mesh .*r_000_sphere.ply"):
+        efem_np.Segmentation.load(tmp_path / "r.npz", mesh_dir=tmp_path)
+
+
 def test_to_trimesh_places_canonical_surfaces_by_their_poses(seg):
     scene = seg.to_trimesh()
     names = sorted(scene.graph.nodes_geometry)
