@@ -1,4 +1,5 @@
-"""efem_np.viz: figures of segmentations, EM traces, PR curves and prior sheets; `segment --png`.
+"""efem_np.viz and the EM trace it draws (efem_np.solver.trace): figures of segmentations, EM
+traces, PR curves and prior sheets; `segment --png`.
 
 The pictures are checked for what can be checked without looking: the projection and box
 geometry against analytic cases, the trace against the solver's own result (tracing changes
@@ -19,6 +20,8 @@ pytest.importorskip("matplotlib")
 import efem_np  # noqa: E402
 from efem_np import viz  # noqa: E402
 from efem_np.evaluate import evaluate  # noqa: E402
+from efem_np.solver.trace import EMStage, trace_segment  # noqa: E402
+from efem_np.viz import _camera, _draw, _offscreen, scene as viz_scene  # noqa: E402
 from solver_helpers import THREE_SPHERES, make_sphere_prior, sphere_scene  # noqa: E402
 
 LIGHT = {"init_count": [40], "phase1_steps": 5, "phase2_steps": 2, "mesh_resolution": 32, "mesh_coarse": 16,
@@ -38,7 +41,7 @@ def scene():
 @pytest.fixture(scope="module")
 def traced(prior, scene):
     pts, nrm, _ = scene
-    return viz.trace_segment(pts, nrm, priors=(prior,), preset=LIGHT, seed=0, keep_steps=(0, 1))
+    return trace_segment(pts, nrm, priors=(prior,), preset=LIGHT, seed=0, keep_steps=(0, 1))
 
 
 def _png(path: Path):
@@ -54,11 +57,11 @@ def _png(path: Path):
 
 def test_view_bases_are_orthonormal_and_the_top_view_is_a_plan():
     for name, (az, el) in viz.VIEWS.items():
-        right, up, toward = viz._basis(az, el)
+        right, up, toward = _camera.view_basis(az, el)
         np.testing.assert_allclose(np.stack([right, up, toward]) @ np.stack([right, up, toward]).T, np.eye(3),
                                    atol=1e-12, err_msg=name)
         np.testing.assert_allclose(np.cross(right, up), toward, atol=1e-12)   # right-handed
-    right, up, toward = viz._basis(*viz.VIEWS["top"])
+    right, up, toward = _camera.view_basis(*viz.VIEWS["top"])
     np.testing.assert_allclose([right, up, toward], np.eye(3), atol=1e-12)   # x right, y up, seen from +z
 
 
@@ -69,7 +72,7 @@ def test_boxes_are_centred_on_the_mesh_along_the_result_axes():
     rot = Rotation.from_euler("zyx", [30, 10, -20], degrees=True).as_matrix()
     box = trimesh.creation.box(extents=(0.1, 0.2, 0.3))
     box.apply_transform(np.block([[rot, np.array([[0.3], [-0.1], [0.2]])], [np.zeros((1, 3)), np.ones((1, 1))]]))
-    corners = viz._instance_boxes(rot[None], np.zeros((1, 3)), np.array([[0.1, 0.2, 0.3]]), [box], None, None)[0]
+    corners = viz_scene._instance_boxes(rot[None], np.zeros((1, 3)), np.array([[0.1, 0.2, 0.3]]), [box], None, None)[0]
     np.testing.assert_allclose(np.sort(corners, axis=0), np.sort(np.asarray(box.vertices), axis=0), atol=1e-9)
 
 
@@ -78,7 +81,7 @@ def test_instance_colours_are_those_of_to_open3d(traced):
     pytest.importorskip("open3d")
     pcd = seg.to_open3d()
     finite = np.isfinite(seg.points).all(axis=1)
-    expected = viz._label_colours(seg.labels[finite])
+    expected = _draw.label_colours(seg.labels[finite])
     fg = seg.labels[finite] >= 0
     np.testing.assert_allclose(np.asarray(pcd.colors)[fg], expected[fg])
 
@@ -124,7 +127,7 @@ def test_trace_of_two_priors_keeps_each_priors_e_step(prior, scene, tmp_path):
     # prior's E-step output (before removal: every initial proposal), not a removal's result
     pts, nrm, _ = scene
     ball = make_sphere_prior(tmp_path, seed=1, category="ball")
-    seg, trace = viz.trace_segment(pts, nrm, priors=(prior, ball), preset=LIGHT, seed=0, keep_steps=(0, 1))
+    seg, trace = trace_segment(pts, nrm, priors=(prior, ball), preset=LIGHT, seed=0, keep_steps=(0, 1))
     initial, step0 = trace.stage("initial"), trace.stage("step0")
     np.testing.assert_array_equal(np.bincount(step0.prior_index, minlength=2), [40, 40])
     np.testing.assert_array_equal(step0.ids, initial.ids)
@@ -135,8 +138,8 @@ def test_trace_of_two_priors_keeps_each_priors_e_step(prior, scene, tmp_path):
 
 
 def test_stage_owner_takes_the_largest_weight_then_the_first_row():
-    st = viz.EMStage("x", "x", 0, 0, np.zeros(2, np.int64), np.arange(2), np.zeros((2, 3)),
-                     np.array([0, 3, 5]), np.array([0, 1, 2, 1, 2]), np.array([1.0, 0.6, 0.9, 0.8, 0.9], np.float32))
+    st = EMStage("x", "x", 0, 0, np.zeros(2, np.int64), np.arange(2), np.zeros((2, 3)),
+                 np.array([0, 3, 5]), np.array([0, 1, 2, 1, 2]), np.array([1.0, 0.6, 0.9, 0.8, 0.9], np.float32))
     np.testing.assert_array_equal(st.owner(4), [0, 1, 0, -1])
 
 
@@ -146,11 +149,11 @@ def test_trace_errors(prior, scene, traced):
     with pytest.raises(KeyError, match="recorded: .*converged"):
         trace.stage("nope")
     with pytest.raises(ValueError, match="`min_weight`"):
-        viz.trace_segment(pts, nrm, priors=(prior,), min_weight=0.0)
+        trace_segment(pts, nrm, priors=(prior,), min_weight=0.0)
     with pytest.raises(ValueError, match="`keep_steps`"):
-        viz.trace_segment(pts, nrm, priors=(prior,), keep_steps=(-1,))
+        trace_segment(pts, nrm, priors=(prior,), keep_steps=(-1,))
     with pytest.raises(TypeError, match="unexpected keyword arguments \\['bogus'\\]"):
-        viz.trace_segment(pts, nrm, priors=(prior,), bogus=1)
+        trace_segment(pts, nrm, priors=(prior,), bogus=1)
 
 
 # -- figures --------------------------------------------------------------------------------------------
@@ -203,15 +206,15 @@ def test_plot_segmentation_refuses_other_objects():
 def test_renderer_choice(monkeypatch):
     assert isinstance(viz.offscreen_available(), bool)
     monkeypatch.setenv("EFEM_NP_RENDERER", "matplotlib")
-    assert viz._pick_renderer("auto") == "matplotlib"
+    assert _offscreen.pick_renderer("auto") == "matplotlib"
     monkeypatch.setenv("EFEM_NP_RENDERER", "povray")
     with pytest.raises(ValueError, match="EFEM_NP_RENDERER"):
-        viz._pick_renderer("auto")
+        _offscreen.pick_renderer("auto")
     monkeypatch.delenv("EFEM_NP_RENDERER")
     if not viz.offscreen_available():
-        assert viz._pick_renderer("auto") == "matplotlib"
+        assert _offscreen.pick_renderer("auto") == "matplotlib"
         with pytest.raises(RuntimeError, match="OffscreenRenderer"):
-            viz._pick_renderer("open3d")
+            _offscreen.pick_renderer("open3d")
 
 
 def test_plot_em_steps(traced, tmp_path):
@@ -327,7 +330,7 @@ def test_large_meshes_are_simplified_for_the_picture_not_thinned():
     import trimesh
 
     sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.05)            # 20,480 faces
-    v, f = viz._decimate(np.asarray(sphere.vertices), np.asarray(sphere.faces), 2000)
+    v, f = _draw.decimate(np.asarray(sphere.vertices), np.asarray(sphere.faces), 2000)
     assert 1000 < len(f) <= 2000
     np.testing.assert_allclose(np.linalg.norm(v, axis=1), 0.05, rtol=0.02)   # still the sphere, closed
     assert trimesh.Trimesh(v, f, process=True).is_watertight
@@ -339,20 +342,20 @@ def test_a_failing_open3d_render_falls_back_to_matplotlib(traced, monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("Open3D's OffscreenRenderer failed: simulated")
 
-    monkeypatch.setattr(viz, "_offscreen_probe", lambda: "gpu")
-    monkeypatch.setattr(viz, "_render_open3d", broken)
+    monkeypatch.setattr(_offscreen, "probe", lambda: "gpu")
+    monkeypatch.setattr(_offscreen, "render", broken)
     monkeypatch.delenv("EFEM_NP_RENDERER", raising=False)
     with pytest.warns(RuntimeWarning, match="simulated; drawn with matplotlib instead"):
         fig = viz.plot_segmentation(seg, views="top")
     assert fig.axes[0].collections                                   # the matplotlib scatter
     with pytest.raises(RuntimeError, match="simulated"):
         viz.plot_segmentation(seg, views="top", renderer="open3d")
-    monkeypatch.setattr(viz, "_offscreen_probe", lambda: "software")
-    assert viz._pick_renderer("auto") == "matplotlib"               # a CPU Vulkan driver is too slow for auto
+    monkeypatch.setattr(_offscreen, "probe", lambda: "software")
+    assert _offscreen.pick_renderer("auto") == "matplotlib"               # a CPU Vulkan driver is too slow for auto
 
 
-@pytest.mark.skipif(viz._offscreen_probe() != "gpu", reason="Open3D's OffscreenRenderer has no GPU Vulkan driver here "
-                                                              "(software rendering takes minutes), so matplotlib is what runs")
+@pytest.mark.skipif(_offscreen.probe() != "gpu", reason="Open3D's OffscreenRenderer has no GPU Vulkan driver here "
+                                                         "(software rendering takes minutes), so matplotlib is what runs")
 def test_open3d_renderer_draws_the_scene(traced, tmp_path):
     seg, _ = traced
     fig = viz.plot_segmentation(seg, views=("top", "oblique"), renderer="open3d", max_points=5000,
