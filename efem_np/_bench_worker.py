@@ -64,7 +64,7 @@ def run_job(job: dict) -> dict:
     if method == "efem":
         from .segmentation import segment
     elif method == "dbscan":
-        from .baseline import DBSCANConfig, dbscan_segment, write_baseline_result
+        from .evaluation import DBSCANConfig, dbscan_segment, write_baseline_result
     else:
         raise ValueError(f"unknown method {method!r}")
     import open3d  # noqa: F401  (both methods use it; its import is not part of their time)
@@ -86,7 +86,7 @@ def run_job(job: dict) -> dict:
             res = dbscan_segment(scene["points"], category=job["category"], config=cfg)
             seconds, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
             write_baseline_result(job["result"], res, config=cfg)
-            report["n_instances"] = int(len(res["scores"]))
+            report["n_instances"] = int(len(res))
     report.update(seconds=seconds, cpu_seconds=cpu, peak_rss_mib=_peak_rss_mib(),
                   warnings=sorted({str(w.message) for w in caught}))
     return report

@@ -27,7 +27,7 @@ for relative to the package.
 **The methods.** ``efem``: `efem_np.segment` with the shipped prior of the set's category
 (`PRIOR_FOR`: mug → ``mug``, chair → ``chair``, kitchen and its categories → ``kitchen``) and
 that prior's own preset. A prior that is not shipped gives the row "no prior" and nothing runs.
-``dbscan``: `efem_np.baseline.dbscan_segment` with ``DBSCANConfig.for_category(category, setup)``.
+``dbscan``: `efem_np.evaluation.dbscan_segment` with ``DBSCANConfig.for_category(category, setup)``.
 Sets whose objects are of several categories, or of a category the prior only covers as part of
 a group (kitchen, bowls), are scored class-agnostically for both methods.
 
@@ -518,11 +518,11 @@ def _empty_prediction(n: int) -> dict:
 
 
 def _evaluate_set(bset: BenchSet, scene_paths: list, scene_recs: list, method_recs: list) -> dict:
-    """`efem_np.evaluate.evaluate` of one method on one set, precision-recall points included (the
+    """`efem_np.evaluation.evaluate` of one method on one set, precision-recall points included (the
     set's row takes its AP numbers, its pictures the curves); failed method runs count as scenes
     with no detections, and a result file that cannot be read marks its record failed.
     """
-    from .evaluate import evaluate
+    from .evaluation import evaluate
     from .io import read_result, read_scene
 
     scenes, preds = [], []
@@ -749,7 +749,7 @@ def _run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, 
                                "preset": preset, "settings": settings,
                                "seed": seed, "scene_sha1": srec["sha1"]}
                     else:
-                        from .baseline import DBSCANConfig
+                        from .evaluation import DBSCANConfig
 
                         cat = "object" if "+" in bset.category or bset.category == "kitchen" else bset.category
                         job.update(category=cat, setup=bset.setup)

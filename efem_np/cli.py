@@ -620,7 +620,7 @@ def _json_safe(value):
 def _cmd_eval(args) -> int:
     import json
 
-    from .evaluate import evaluate_files, format_table
+    from .evaluation import evaluate_files, format_table
 
     if args.min_region < 0:
         raise ValueError(f"--min-region must be >= 0; got {args.min_region}")
@@ -718,7 +718,7 @@ def _cmd_baseline(args) -> int:
 
     from tqdm import tqdm
 
-    from .baseline import DBSCANConfig, dbscan_segment, write_baseline_result
+    from .evaluation import DBSCANConfig, dbscan_segment, write_baseline_result
     from .io import POINT_CLOUD_SUFFIXES, read_points, read_scene
 
     overrides = {k: v for k, v in (("eps", args.eps), ("min_points", args.min_points),
@@ -760,7 +760,7 @@ def _cmd_baseline(args) -> int:
         target = out_root / rel.with_name(rel.stem + ".result.npz")
         target.parent.mkdir(parents=True, exist_ok=True)
         write_baseline_result(target, result, config=cfg)
-        counts.append(len(result["scores"]))
+        counts.append(len(result))
     print(f"wrote {len(jobs)} result file{'s' if len(jobs) != 1 else ''} to {out_root}: "
           f"{sum(counts)} instances ({min(counts)}-{max(counts)} per scene)")
     return 0

@@ -13,7 +13,7 @@ each free-text label to its NYU40 class. The benchmark, and the EFEM authors' ev
 (reference §4), count an object as a chair when its label's NYU40 id is 5.
 
 `read_scannet_scene` turns such a folder into a scene of this package's contract (instance per
-vertex, semantic 1..C for the requested categories), so `efem_np.evaluate` scores it like any
+vertex, semantic 1..C for the requested categories), so `efem_np.evaluation` scores it like any
 other scene. `write_submission` and `read_submission` handle the benchmark's prediction layout:
 ``<scene>.txt`` with one line ``pred_mask/<scene>_<k:03d>.txt <label id> <confidence>`` per
 instance, and one mask file per instance with a 0 or 1 per vertex, one per line.
@@ -176,7 +176,7 @@ def read_scannet_scene(path, categories=("chair",), label_table=None) -> dict:
         aggregation JSON files beside it.
     categories : sequence of str
         The categories to score (semantic 1..C); every other annotated object is an instance of
-        semantic 0, which `efem_np.evaluate` does not count as an object to find.
+        semantic 0, which `efem_np.evaluation` does not count as an object to find.
     label_table : str, path-like, dict or None
         ScanNet's ``scannetv2-labels.combined.tsv`` (or `read_label_table`'s dict). None: the one
         in the scan's folder or up to three folders above, if any; else the free-text labels of
@@ -191,7 +191,7 @@ def read_scannet_scene(path, categories=("chair",), label_table=None) -> dict:
         ``scene_id``, ``object_labels`` (the free-text label of each instance), ``void`` (N,)
         bool (unannotated, or an object of no class of the instance benchmark: with the label
         table, an NYU40 id outside `INSTANCE_NYU40_IDS`; without it, the labels of
-        `VOID_RAW_LABELS`), which `efem_np.evaluate` uses as ScanNet's script does, and ``notes``.
+        `VOID_RAW_LABELS`), which `efem_np.evaluation` uses as ScanNet's script does, and ``notes``.
     """
     files = scannet_files(path)
     for key, what in (("segs", "segments file"), ("aggregation", "aggregation file")):

@@ -1,4 +1,4 @@
-"""The plane + DBSCAN baseline: separate blobs come out whole, touching ones merge, sizes filter."""
+"""The plane + DBSCAN baseline: separate blobs come out whole, touching ones merge, sizes filter; its file."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from efem_np.baseline import DBSCANConfig, dbscan_segment, write_baseline_result
-from efem_np.evaluate import evaluate
+from efem_np.evaluation import DBSCANConfig, dbscan_segment, evaluate, write_baseline_result
 from efem_np.io import read_result
+from efem_np.segmentation import Segmentation
 
 SCENES = Path(__file__).resolve().parents[2] / "shared" / "data" / "scenes"
 
@@ -36,19 +36,21 @@ def _gt(instance):
 def test_separate_objects_come_out_whole():
     pts, ins = _table_with_spheres([(-0.15, 0.0), (0.15, 0.05), (0.0, -0.15)])
     res = dbscan_segment(pts, category="mug")
-    assert len(res["scores"]) == 3
+    assert isinstance(res, Segmentation) and len(res) == 3
     assert evaluate([_gt(ins)], [res])["ap"] == pytest.approx(1.0)
     # labels and masks agree, most confident first
-    for k, m in enumerate(res["masks"]):
-        assert np.all(res["labels"][m] == k)
-    assert np.all(np.diff(res["scores"]) <= 0) and res["scores"][0] == 1.0
-    assert list(res["categories"]) == ["mug"] * 3
+    for k, m in enumerate(res.masks):
+        assert np.all(res.labels[m] == k)
+    assert np.all(np.diff(res.scores) <= 0) and res.scores[0] == 1.0
+    assert list(res.categories) == ["mug"] * 3
+    np.testing.assert_array_equal(res.points, pts.astype(np.float32))
+    assert res.meshes == [] and not res.stationarity.any()
 
 
 def test_touching_objects_merge():
     pts, ins = _table_with_spheres([(-0.04, 0.0), (0.0405, 0.0)])
     res = dbscan_segment(pts, category="mug")
-    assert len(res["scores"]) == 1
+    assert len(res) == 1
     assert evaluate([_gt(ins)], [res])["ap50"] == 0.0
 
 
@@ -57,16 +59,16 @@ def test_size_filter_drops_blobs_that_are_no_object():
     small, _ = _table_with_spheres([(0.0, 0.2)], radius=0.008, seed=1)
     pts = np.concatenate([pts, small[small[:, 2] > 0.003]])
     res = dbscan_segment(pts, category="mug", config=DBSCANConfig(min_size=0.05))
-    assert len(res["scores"]) == 2
+    assert len(res) == 2
     res = dbscan_segment(pts, category="mug", config=DBSCANConfig(min_size=0.01, min_cluster_points=10))
-    assert len(res["scores"]) == 3
+    assert len(res) == 3
 
 
 def test_deterministic_and_input_untouched():
     pts, _ = _table_with_spheres([(-0.15, 0.0), (0.15, 0.05)])
     before = pts.copy()
     a, b = dbscan_segment(pts), dbscan_segment(pts)
-    np.testing.assert_array_equal(a["labels"], b["labels"])
+    np.testing.assert_array_equal(a.labels, b.labels)
     np.testing.assert_array_equal(pts, before)
 
 
@@ -75,8 +77,16 @@ def test_result_file_follows_the_contract(tmp_path):
     res = dbscan_segment(pts, category="mug")
     write_baseline_result(tmp_path / "r.npz", res, config=DBSCANConfig())
     back = read_result(tmp_path / "r.npz")
-    np.testing.assert_array_equal(back["masks"], res["masks"])
+    np.testing.assert_array_equal(back["masks"], res.masks)
     assert back["rotations"].shape == (2, 3, 3) and '"plane+dbscan"' in str(back["method"])
+    # the baseline has no stationarity or coverage: the file holds none (unlike Segmentation.save)
+    assert sorted(back) == ["bbox_extents", "categories", "labels", "masks", "method", "rotations", "scales",
+                            "scores", "translations"]
+    loaded = Segmentation.load(tmp_path / "r.npz")
+    for name in ("labels", "masks", "scores", "categories", "rotations", "translations", "scales", "bbox_extents"):
+        np.testing.assert_array_equal(getattr(loaded, name), getattr(res, name), err_msg=name)
+    with pytest.raises(TypeError, match="`segmentation` must be the Segmentation of dbscan_segment"):
+        write_baseline_result(tmp_path / "r.npz", {"masks": res.masks})
 
 
 def test_setup_and_category_defaults():
@@ -92,8 +102,8 @@ def test_a_room_loses_its_floor_and_walls_before_clustering():
     scene = make_scene("chair", "room", 1, n_objects=3, width=240, height=180)
     pts, bg = scene["points"], scene["instance"] < 0
     res = dbscan_segment(pts, config=DBSCANConfig.for_category("chair", "room"))
-    assert len(res["masks"]) >= 3
-    taken = res["masks"].any(axis=0)
+    assert len(res) >= 3
+    taken = res.masks.any(axis=0)
     on_planes = bg & ((pts[:, 2] < 0.02) | (np.abs(pts[:, 0]) > np.abs(pts[:, 0]).max() - 0.03)
                       | (np.abs(pts[:, 1]) > np.abs(pts[:, 1]).max() - 0.03))
     assert on_planes.sum() > 0.3 * len(pts)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from efem_np.evaluate import IOU_THRESHOLDS, average_precision, evaluate, evaluate_files, pair_files
+from efem_np.evaluation import IOU_THRESHOLDS, average_precision, evaluate, evaluate_files, pair_files
 from efem_np.io import write_result, write_scene
 
 N = 1000

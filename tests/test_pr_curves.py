@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from efem_np.evaluate import IOU_THRESHOLDS, average_precision, evaluate, precision_recall
+from efem_np.evaluation import IOU_THRESHOLDS, average_precision, evaluate, precision_recall
 
 N = 1000
 

@@ -14,7 +14,7 @@ import trimesh
 import efem_np
 import efem_np.scannet
 from efem_np.cli import main
-from efem_np.evaluate import evaluate, evaluate_files
+from efem_np.evaluation import evaluate, evaluate_files
 from efem_np.scannet import LABEL_IDS, read_scannet_scene, read_submission, write_submission
 from efem_np.solver.config import load_preset
 from solver_helpers import make_sphere_prior

@@ -5,6 +5,7 @@ import pytest
 import trimesh
 
 from efem_np import shapes
+from efem_np.evaluation import chamfer_l1
 from efem_np.meshio import MeshSDF, normalize_mesh
 from efem_np.prior import load_prior, shipped_priors
 from efem_np.train.data import render_depth_views
@@ -50,12 +51,9 @@ def test_shipped_prior_reconstructs_a_held_out_shape(name):
 
 def _chamfer_percent(mesh, truth, rng):
     """Symmetric Chamfer-L1 between two meshes' surfaces, in % of the truth's bbox diagonal."""
-    from scipy.spatial import cKDTree
-
     a = trimesh.sample.sample_surface(mesh, 5000, seed=rng)[0]
     b = trimesh.sample.sample_surface(truth, 5000, seed=rng)[0]
-    d = 0.5 * (cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
-    return 100.0 * d / float(np.linalg.norm(truth.extents))
+    return 100.0 * chamfer_l1(a, b) / float(np.linalg.norm(truth.extents))
 
 
 def test_encode_takes_a_whole_fused_scan():

@@ -19,7 +19,7 @@ pytest.importorskip("matplotlib")
 
 import efem_np  # noqa: E402
 from efem_np import viz  # noqa: E402
-from efem_np.evaluate import evaluate  # noqa: E402
+from efem_np.evaluation import evaluate  # noqa: E402
 from efem_np.solver.trace import EMStage, trace_segment  # noqa: E402
 from efem_np.viz import _camera, _draw, _offscreen, scene as viz_scene  # noqa: E402
 from solver_helpers import THREE_SPHERES, make_sphere_prior, sphere_scene  # noqa: E402

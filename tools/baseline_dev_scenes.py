@@ -26,8 +26,7 @@ def published(readme: pathlib.Path) -> dict:
 
 
 def main(argv=None) -> int:
-    from efem_np.baseline import DBSCANConfig, dbscan_segment, write_baseline_result
-    from efem_np.evaluate import evaluate
+    from efem_np.evaluation import DBSCANConfig, dbscan_segment, evaluate, write_baseline_result
     from efem_np.io import read_scene
 
     here = pathlib.Path(__file__).resolve().parent.parent

@@ -74,7 +74,7 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=Path("runs/bench-memory"))
     ap.add_argument("--set", action="append", default=[], dest="settings", metavar="KEY=VALUE")
     args = ap.parse_args(argv)
-    from efem_np.evaluate import evaluate
+    from efem_np.evaluation import evaluate
     from efem_np.io import read_result, read_scene
 
     args.out.mkdir(parents=True, exist_ok=True)

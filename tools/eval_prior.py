@@ -28,12 +28,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from efem_np import shapes  # noqa: E402
+from efem_np.evaluation import chamfer_l1  # noqa: E402
 from efem_np.meshio import MeshSDF, load_mesh_folder, normalize_mesh  # noqa: E402
 from efem_np.prior import load_prior  # noqa: E402
 from efem_np.train.data import render_depth_views, sample_surface  # noqa: E402
@@ -63,7 +63,7 @@ def reconstruct(prior, mesh, rng, *, n_views, transform, elevation=None):
     recon.vertices = back
     a = sample_surface(recon, 20_000, rng)
     b = sample_surface(mesh, 20_000, rng)
-    chamfer = 0.5 * (cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
+    chamfer = chamfer_l1(a, b)
     q = rng.uniform(-0.55, 0.55, size=(20_000, 3))
     truth = MeshSDF(mesh).signed_distance(q) <= 0
     pred = prior.sdf(latent, scale * q @ rot.T + shift) <= 0

@@ -12,7 +12,7 @@ __all__ = ["plot_pr_curves"]
 def _panels_of(result, where):
     """{panel title: class dict with 'pr'} of an `evaluate` or `evaluate_files` result."""
     if not isinstance(result, dict) or not ("classes" in result or "groups" in result):
-        raise TypeError(f"The parameter `results` must hold the dicts of efem_np.evaluate.evaluate or "
+        raise TypeError(f"The parameter `results` must hold the dicts of efem_np.evaluation.evaluate or "
                         f"evaluate_files; {where} is {type(result).__name__}")
     if "groups" in result:
         out = {}
@@ -24,7 +24,7 @@ def _panels_of(result, where):
         out = dict(result["classes"])
     for title, c in out.items():
         if "pr" not in c:
-            raise ValueError(f"The parameter `results` must be computed with curves=True (efem_np.evaluate.evaluate "
+            raise ValueError(f"The parameter `results` must be computed with curves=True (efem_np.evaluation.evaluate "
                              f"or evaluate_files); {where} has no precision-recall points for {title!r}")
     return out
 
@@ -35,10 +35,10 @@ def plot_pr_curves(results, *, iou: float = 0.5, path=None, title: str | None = 
     Parameters
     ----------
     results : dict
-        An `efem_np.evaluate.evaluate` or `evaluate_files` result computed with ``curves=True``,
+        An `efem_np.evaluation.evaluate` or `evaluate_files` result computed with ``curves=True``,
         or a mapping ``{method name: such a result}`` to compare methods on the same scenes.
     iou : float
-        The IoU threshold: 0.25 or one of ``efem_np.evaluate.IOU_THRESHOLDS`` (0.5 ... 0.9).
+        The IoU threshold: 0.25 or one of ``efem_np.evaluation.IOU_THRESHOLDS`` (0.5 ... 0.9).
     path : str or path-like, optional
         Also write the figure to this PNG.
     title : str, optional
@@ -50,7 +50,7 @@ def plot_pr_curves(results, *, iou: float = 0.5, path=None, title: str | None = 
     matplotlib.figure.Figure
         The legend gives each method's AP at `iou` (the area ScanNet's formula gives these points).
     """
-    from ..evaluate import IOU_THRESHOLDS
+    from ..evaluation import IOU_THRESHOLDS
 
     check_path(path)
     allowed = [0.25] + [round(float(t), 2) for t in IOU_THRESHOLDS]

@@ -7,19 +7,12 @@ import os
 
 import numpy as np
 
+from ..evaluation.metrics import chamfer_l1
 from ._camera import frame, parse_view, view_basis
 from ._draw import draw_mesh
 from ._figure import check_path, new_figure, save_if_asked
 
 __all__ = ["plot_prior_sheet"]
-
-
-def _chamfer_percent(a, b, diagonal):
-    from scipy.spatial import cKDTree
-
-    d1 = cKDTree(b).query(a)[0].mean()
-    d2 = cKDTree(a).query(b)[0].mean()
-    return 100.0 * 0.5 * (d1 + d2) / diagonal
 
 
 def plot_prior_sheet(prior="mug", shapes=None, *, n: int = 8, category: str | None = None, seed: int = 3_000_000,
@@ -154,7 +147,8 @@ def plot_prior_sheet(prior="mug", shapes=None, *, n: int = 8, category: str | No
         if isinstance(shape, trimesh.Trimesh) and len(recon.faces):
             truth = np.asarray(trimesh.sample.sample_surface(shape, 5000, seed=rng)[0])
             got = np.asarray(trimesh.sample.sample_surface(recon, 5000, seed=rng)[0])
-            text += f"\nChamfer-L1 {_chamfer_percent(truth, got, float(np.linalg.norm(shape.extents))):.2f} %"
+            percent = 100.0 * chamfer_l1(truth, got) / float(np.linalg.norm(shape.extents))
+            text += f"\nChamfer-L1 {percent:.2f} %"
         elif not len(recon.faces):
             text += "\nno surface"
         extent_pts = np.concatenate([pts, np.asarray(recon.vertices).reshape(-1, 3)])

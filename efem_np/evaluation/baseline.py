@@ -3,7 +3,8 @@
 Open3D's RANSAC `segment_plane` removes the table (or floor), then `cluster_dbscan` splits what is
 left into connected blobs, and a size filter drops blobs too small or too large to be an object.
 Objects that do not touch come out whole; piles merge, and distractors become false positives,
-which is what a shape prior has to fix. It writes the same result files as EFEM.
+which is what a shape prior has to fix. It returns a `Segmentation` and writes the same result
+files as EFEM.
 """
 
 from __future__ import annotations
@@ -12,8 +13,8 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from ._validate import as_points, check_scalar
-from .geometry import find_planes
+from .._validate import as_points, check_scalar
+from ..geometry import find_planes
 
 __all__ = ["DBSCANConfig", "dbscan_segment", "write_baseline_result"]
 
@@ -77,7 +78,7 @@ class DBSCANConfig:
         return replace(base, **overrides)
 
 
-def dbscan_segment(points, *, category: str = "object", config: DBSCANConfig | None = None) -> dict:
+def dbscan_segment(points, *, category: str = "object", config: DBSCANConfig | None = None):
     """Segment a scene with plane removal + DBSCAN + a size filter.
 
     Parameters
@@ -90,14 +91,17 @@ def dbscan_segment(points, *, category: str = "object", config: DBSCANConfig | N
 
     Returns
     -------
-    dict
-        The result-file fields: ``labels`` (N,) int32, ``masks`` (K, N) bool, ``scores`` (K,) float32,
-        ``categories`` (K,) str, ``rotations`` (K, 3, 3) (identity), ``translations`` (K, 3) (the
-        bounding-box centres), ``scales`` (K,) (bounding-box diagonals), ``bbox_extents`` (K, 3).
-        The score is a cluster's share of the largest cluster's points: the baseline has no
-        confidence of its own, and bigger blobs are likelier to be whole objects.
+    Segmentation
+        The clusters, largest first: ``labels``, ``masks``, ``scores``, ``categories``,
+        ``rotations`` (identity), ``translations`` (the bounding-box centres), ``scales``
+        (bounding-box diagonals), ``bbox_extents`` and ``points``; no meshes, and no
+        ``stationarity`` or ``coverage`` (zeros). The score is a cluster's share of the largest
+        cluster's points: the baseline has no confidence of its own, and bigger blobs are likelier
+        to be whole objects. Write it with `write_baseline_result`.
     """
     import open3d as o3d
+
+    from ..segmentation import Segmentation
 
     cfg = config or DBSCANConfig.for_category(category)
     if not isinstance(cfg, DBSCANConfig):
@@ -135,25 +139,35 @@ def dbscan_segment(points, *, category: str = "object", config: DBSCANConfig | N
         labels[m] = i
     lo = np.array([b[0] for b in boxes]).reshape(k, 3)
     hi = np.array([b[1] for b in boxes]).reshape(k, 3)
-    return {
-        "labels": labels,
-        "masks": np.array(masks, bool).reshape(k, n),
-        "scores": (sizes / sizes.max() if k else sizes).astype(np.float32),
-        "categories": np.array([category] * k, dtype=str).reshape(k),
-        "rotations": np.tile(np.eye(3), (k, 1, 1)).astype(np.float32),
-        "translations": (0.5 * (lo + hi)).astype(np.float32),
-        "scales": np.linalg.norm(hi - lo, axis=1).astype(np.float32),
-        "bbox_extents": (hi - lo).astype(np.float32),
-    }
+    # float32 box figures: the result files hold these roundings (in float64)
+    return Segmentation(labels=labels, masks=np.array(masks, bool).reshape(k, n),
+                        scores=(sizes / sizes.max() if k else sizes).astype(np.float32),
+                        categories=np.array([category] * k, dtype=str).reshape(k),
+                        rotations=np.tile(np.eye(3), (k, 1, 1)).astype(np.float32),
+                        translations=(0.5 * (lo + hi)).astype(np.float32),
+                        scales=np.linalg.norm(hi - lo, axis=1).astype(np.float32),
+                        bbox_extents=(hi - lo).astype(np.float32), points=pts)
 
 
-def write_baseline_result(path, result: dict, *, config: DBSCANConfig | None = None) -> None:
-    """Write `dbscan_segment`'s result as a result file (`efem_np.io.write_result`), with its settings."""
+def write_baseline_result(path, segmentation, *, config: DBSCANConfig | None = None) -> None:
+    """Write `dbscan_segment`'s result as a result file (`efem_np.io.write_result`), with its settings.
+
+    The file holds the contract's fields and, given `config`, a ``method`` entry (JSON of the
+    settings). Unlike `Segmentation.save` it stores no ``score_stationary`` or ``score_coverage``:
+    the baseline has neither score. `Segmentation.load` reads it back.
+    """
     import json
 
-    from .io import write_result
+    from ..io import write_result
+    from ..segmentation import Segmentation
 
+    if not isinstance(segmentation, Segmentation):
+        raise TypeError(f"The parameter `segmentation` must be the Segmentation of dbscan_segment; got "
+                        f"{type(segmentation).__name__}")
     extra = {}
     if config is not None:
         extra["method"] = np.array(json.dumps({"name": "plane+dbscan", **asdict(config)}, sort_keys=True))
-    write_result(path, **result, **extra)
+    write_result(path, labels=segmentation.labels, masks=segmentation.masks, scores=segmentation.scores,
+                 categories=segmentation.categories, rotations=segmentation.rotations,
+                 translations=segmentation.translations, scales=segmentation.scales,
+                 bbox_extents=segmentation.bbox_extents, **extra)
