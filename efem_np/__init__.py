@@ -8,7 +8,7 @@ Open3D and torch are never imported here (torch only ever under `efem_np.train`)
 
 __version__ = "0.1.0"
 
-from .evaluate import evaluate
+from .evaluation import evaluate
 from .io import read_points
 from .prior import ShapePrior, UnknownPriorError, load_prior, shipped_priors
 from .scenes import make_scene

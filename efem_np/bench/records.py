@@ -73,7 +73,7 @@ def efem_key(prior, prior_sha256, preset, settings: str, seed: int, scene_sha1: 
 
 def dbscan_key(category: str, setup: str, scene_sha1: str) -> dict:
     """The key of a DBSCAN result: the label and the configuration it clusters with, and the scene's content."""
-    from ..baseline import DBSCANConfig
+    from ..evaluation import DBSCANConfig
 
     return {"version": RECORD_VERSION, "category": category, "scene_sha1": scene_sha1,
             "config": asdict(DBSCANConfig.for_category(category, setup))}

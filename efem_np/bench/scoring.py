@@ -21,11 +21,11 @@ def _empty_prediction(n: int) -> dict:
 
 
 def evaluate_set(bset: BenchSet, scene_paths: list, scene_recs: list, method_recs: list) -> dict:
-    """`efem_np.evaluate.evaluate` of one method on one set, precision-recall points included (the
+    """`efem_np.evaluation.evaluate` of one method on one set, precision-recall points included (the
     set's row takes its AP numbers, its pictures the curves); failed method runs count as scenes
     with no detections, and a result file that cannot be read marks its record failed.
     """
-    from ..evaluate import evaluate
+    from ..evaluation import evaluate
     from ..io import read_result, read_scene
 
     scenes, preds = [], []

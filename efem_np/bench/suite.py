@@ -23,7 +23,7 @@ for relative to the package.
 **The methods.** ``efem``: `efem_np.segment` with the shipped prior of the set's category
 (`PRIOR_FOR`: mug → ``mug``, chair → ``chair``, kitchen and its categories → ``kitchen``) and
 that prior's own preset. A prior that is not shipped gives the row "no prior" and nothing runs.
-``dbscan``: `efem_np.baseline.dbscan_segment` with ``DBSCANConfig.for_category(category, setup)``.
+``dbscan``: `efem_np.evaluation.dbscan_segment` with ``DBSCANConfig.for_category(category, setup)``.
 Sets whose objects are of several categories, or of a category the prior only covers as part of
 a group (kitchen, bowls), are scored class-agnostically for both methods.
 
