@@ -15,6 +15,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
+from .families import FAMILIES
+
 __all__ = ["NetworkConfig"]
 
 
@@ -168,18 +170,18 @@ class NetworkConfig:
     def replace(self, **changes) -> "NetworkConfig":
         return dataclasses.replace(self, **changes)
 
-    # -- the authors' configurations (reference §1.1) ----------------------------------------------
+    # -- the authors' configurations (reference §1.1), from the family registry --------------------
     @classmethod
     def efem_mug(cls) -> "NetworkConfig":
         """The authors' mug prior (`mugs.yaml`): no attention, N_O = 512."""
-        return cls()
+        return cls(**FAMILIES["mug"].network)
 
     @classmethod
     def efem_kitchen(cls) -> "NetworkConfig":
         """The authors' four-category kitchen prior (`kit4cates.yaml`): centre offset × 64000."""
-        return cls(center_pred_scale=True)
+        return cls(**FAMILIES["kitchen"].network)
 
     @classmethod
     def efem_chair(cls) -> "NetworkConfig":
         """The authors' chair prior (`chairs.yaml`): VN attention from layer 2, N_O = 1024."""
-        return cls(down_sample_factors=(4, 4, 4), atten_start_layer=2, n_points=1024)
+        return cls(**FAMILIES["chair"].network)

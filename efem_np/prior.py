@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ._resources import shipped_weights_dir
+from .families import DEFAULT_FAMILY
 from .geometry import extract_surface
 from .nn import Decoder, Encoder, Latent
 from .nn.weights import WeightFile, load_weights
@@ -40,7 +41,7 @@ def shipped_categories() -> list[str]:
     return shipped_priors() + sorted(_shipped_categories())
 
 
-def load_prior(name_or_path="mug", *, dtype=np.float32, threads: int | None = None) -> "ShapePrior":
+def load_prior(name_or_path=DEFAULT_FAMILY, *, dtype=np.float32, threads: int | None = None) -> "ShapePrior":
     """Load a shipped prior by name ("mug", "chair", "kitchen") or any weight file by path.
 
     A category name that only a shipped multi-category prior covers ("bowl", "bottle", "can")

@@ -17,6 +17,7 @@ import numpy as np
 import trimesh
 
 from .._validate import check_scalar
+from ..families import CATEGORIES as _OBJECT_CATEGORIES
 from ._names import CATEGORIES, CHAIR_SETUPS, KITCHEN, SETUPS
 from .layout import handle_hook, layout_scene
 from .render import camera_rig, render_scene, room_rig, scan_holes
@@ -29,8 +30,7 @@ HELD_OUT_SEED = 3_000_000
 
 # Longest side (m) that a procedural shape is brought into after its random scale: household sizes.
 # Real meshes are metric already and only get the random scale.
-_SIZE = {"mug": (0.09, 0.14), "bowl": (0.12, 0.22), "bottle": (0.15, 0.30), "can": (0.06, 0.15),
-         "jar": (0.06, 0.15), "chair": (0.75, 1.05)}
+_SIZE = {name: c.scene_size for name, c in _OBJECT_CATEGORIES.items()}
 _SCALE_JITTER = (0.85, 1.15)
 _N_OBJECTS = {"z": (4, 8), "so3": (4, 8), "pile": (5, 8), "tree": (3, 6), "box": (4, 8), "shelf": (4, 8)}
 _N_CHAIRS = (3, 5)

@@ -33,24 +33,24 @@ Generation takes 10–40 ms per shape (chairs ~40 ms); meshes have 2k–20k face
 
 from __future__ import annotations
 
-from . import chair as _chair
-from . import kitchen as _kitchen
-from . import mug as _mug
+import importlib
+
+from ..families import CATEGORIES as _REGISTRY
+from ..families import FAMILIES
 from ._mesh import to_trimesh
 
-_GENERATORS = {
-    "mug": _mug.mug,
-    "bowl": _kitchen.bowl,
-    "bottle": _kitchen.bottle,
-    "can": _kitchen.can,
-    "jar": _kitchen.jar,
-    "chair": _chair.chair,
-}
+
+def _generator(spec: str):
+    module, _, function = spec.partition(":")
+    return getattr(importlib.import_module(f".{module}", __name__), function)
+
+
+_GENERATORS = {name: _generator(c.generator) for name, c in _REGISTRY.items()}
 
 CATEGORIES = tuple(_GENERATORS)
 """Every category a generator exists for."""
 
-KITCHEN = ("bottle", "bowl", "can", "mug")
+KITCHEN = FAMILIES["kitchen"].categories
 """The authors' kitchen categories (``jar`` is available as an extra)."""
 
 

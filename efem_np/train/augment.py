@@ -44,8 +44,10 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from ..families import FAMILIES
+
 __all__ = ["AugmentConfig", "make_sample", "sample_queries", "sample_input", "augment_v1",
-           "random_rotation", "split_views"]
+           "random_rotation"]
 
 _PAIRS = ("view_range", "object_scale_range", "plane_vertical_scale", "plane_vertical_height",
           "plane_horizon_range", "ground_scale_range")
@@ -164,11 +166,11 @@ class AugmentConfig:
 
     @classmethod
     def for_category(cls, category: str, **overrides) -> "AugmentConfig":
-        """The authors' values for 'mug', 'kitchen' (kit4cates) or 'chair' (reference §2.2)."""
-        if category not in _PRESETS:
-            raise ValueError(f"The parameter `category` must be one of {', '.join(map(repr, _PRESETS))}; "
+        """The authors' values for a family of `efem_np.families` (reference §2.2)."""
+        if category not in FAMILIES:
+            raise ValueError(f"The parameter `category` must be one of {', '.join(map(repr, FAMILIES))}; "
                              f"got {category!r}")
-        return cls(**{**_PRESETS[category], **overrides})
+        return cls(**{**FAMILIES[category].augment, **overrides})
 
     def replace(self, **changes) -> "AugmentConfig":
         return dataclasses.replace(self, **changes)
@@ -185,18 +187,6 @@ class AugmentConfig:
         return cls(**dict(d))
 
 
-_MUG = dict()  # the defaults
-_PRESETS = {
-    "mug": _MUG,
-    "kitchen": _MUG,  # kit4cates.yaml has the mug values
-    "chair": dict(n_points=1024, view_range=(1, 12), noise_std=0.005, aug_ratio=0.6, object_prob=0.7,
-                  plane_prob=0.5, ball_removal_prob=0.6, ball_max_k=50, ball_noise_std=0.05,
-                  object_radius=0.15, object_radius_std=0.07, object_offset_std=0.15,
-                  plane_vertical_prob=0.5, plane_vertical_scale=(0.05, 0.5), plane_vertical_height=(0.4, 1.0),
-                  plane_horizon_range=(0.4, 0.85), ground_scale_range=(0.4, 1.0), ground_center_range=0.2),
-}
-
-
 # -- pieces ----------------------------------------------------------------------------------------
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
     """A uniformly random rotation matrix (3, 3) from a normalised Gaussian quaternion."""
@@ -206,12 +196,6 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
-def split_views(shape: Mapping[str, np.ndarray]) -> list:
-    """The partial clouds of a cached shape: ``views[off[v]:off[v + 1]]`` for every view v."""
-    views, off = np.asarray(shape["views"]), np.asarray(shape["view_offsets"])
-    return [views[off[v]:off[v + 1]] for v in range(len(off) - 1)]
 
 
 def sample_queries(shape: Mapping[str, np.ndarray], rng: np.random.Generator, n_uniform: int, n_near: int,
