@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from efem_np.codebook import codebook_arrays, pca_basis
+from efem_np.solver.codebook import codebook_arrays, pca_basis
 from efem_np.config import NetworkConfig
 from efem_np.nn import Latent, random_parameters
 from efem_np.nn.weights import load_weights, save_weights

@@ -288,7 +288,7 @@ def test_surface_samples_are_on_the_faces_with_their_normals():
 
 def test_pose_from_codebook_recovers_a_similarity(tmp_path):
     from solver_helpers import SphereFitPrior, SMALL, sphere_params
-    from efem_np.codebook import pca_basis
+    from efem_np.solver.codebook import pca_basis
     from efem_np.nn.weights import load_weights, save_weights
 
     path = save_weights(tmp_path / "p.npz", sphere_params(), SMALL, categories=["x"], up_axis="z")

@@ -16,11 +16,12 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from efem_np import cli  # noqa: E402
-from efem_np.codebook import build_codebook, codebook_arrays, load_codebook, pca_basis  # noqa: E402
+from efem_np.solver.codebook import codebook_arrays, load_codebook, pca_basis  # noqa: E402
 from efem_np.config import NetworkConfig  # noqa: E402
 from efem_np.nn import Decoder, Encoder, Latent  # noqa: E402
 from efem_np.nn.params import random_parameters  # noqa: E402
 from efem_np.nn.weights import load_weights, save_weights  # noqa: E402
+from efem_np.train.codebook import build_codebook  # noqa: E402
 from efem_np.train.augment import AugmentConfig, _ball_removal, make_sample, random_rotation  # noqa: E402
 from efem_np.train.export import export_numpy  # noqa: E402
 from efem_np.train.loop import (TrainConfig, _batch, _ShapeStream, _val_inputs, export_checkpoint,  # noqa: E402

@@ -63,7 +63,7 @@ def step_table(profile) -> tuple[list[str], list[dict]]:
 
 def random_prior(width: float, folder: Path):
     """A random-weight prior at `width` × the mug widths, with a 32-mug codebook (see the docstring)."""
-    from efem_np.codebook import codebook_arrays, pca_basis
+    from efem_np.solver.codebook import codebook_arrays, pca_basis
     from efem_np.config import NetworkConfig
     from efem_np.nn import random_parameters
     from efem_np.nn.weights import load_weights, save_weights

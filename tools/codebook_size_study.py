@@ -33,7 +33,7 @@ from scipy.spatial.transform import Rotation
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from efem_np import shapes  # noqa: E402
-from efem_np.codebook import load_codebook  # noqa: E402
+from efem_np.solver.codebook import load_codebook  # noqa: E402
 from efem_np.meshio import normalize_mesh  # noqa: E402
 from efem_np.prior import load_prior  # noqa: E402
 from efem_np.solver.config import load_preset  # noqa: E402

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..codebook import pca_basis
+from .codebook import pca_basis
 from .config import SolverConfig
 from .proposals import Pool, Scene
 

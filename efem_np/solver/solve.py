@@ -122,12 +122,12 @@ def _off_planes(points, cfg: SolverConfig):
 
 
 def _codebook(prior) -> dict:
-    from ..codebook import load_codebook
+    from .codebook import load_codebook
 
     cb = load_codebook(prior.weights)
     if cb is None or "z_so3_proj" not in cb or "pcl" not in cb:
         raise ValueError(f"prior {prior.name!r} has no pose-retrieval codebook in its weight file "
-                         f"({prior.weights.path}); rebuild it with efem_np.codebook.build_codebook")
+                         f"({prior.weights.path}); rebuild it with efem_np.train.codebook.build_codebook")
     return prepare_codebook(cb)
 
 

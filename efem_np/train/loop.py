@@ -162,10 +162,10 @@ class TrainConfig:
         With shapes of several classes (names ``<class>/<shape>``, as `ShapeCache` names them),
         draw classes equally often, as the authors' kitchen prior (``balanced_class``).
     codebook : bool
-        Build the pose-retrieval codebook (`efem_np.codebook`) from the training shapes into the
+        Build the pose-retrieval codebook (`efem_np.train.codebook`) from the training shapes into the
         exported weight file.
     codebook_points : int, optional
-        Points stored per codebook shape (default `efem_np.codebook.DEFAULT_STORE`).
+        Points stored per codebook shape (default: the family's ``n_store``, `efem_np.families`).
     init_scale : float, optional
         At a fresh start, multiply ``network.scale_factor`` so that the median predicted scale of
         the first training batch equals this (the factor found is kept in the checkpoint and in
@@ -973,7 +973,8 @@ def _log(path: pathlib.Path, line: dict) -> None:
 
 def _export(model, state, cfg: TrainConfig, weights_path, train_cache, cache_dir, val_cache, val_cache_dir, *,
             n_val: int, finished: bool) -> pathlib.Path:
-    from ..codebook import build_codebook, codebook_arrays
+    from ..solver.codebook import codebook_arrays
+    from .codebook import build_codebook
     from .export import save_prior
 
     chosen = "best" if state["best_model"] is not None else "final"
