@@ -180,7 +180,7 @@ def _add_train(subparsers) -> None:
     p.add_argument("--batch", type=int, default=32, metavar="B", help="shapes per iteration (default: 32, as the authors)")
     p.add_argument("--recipe", choices=("cpu", "authors"), default="cpu",
                    help="'cpu' (default): the authors' recipe plus a calibrated initialisation that lets a "
-                        "short CPU run learn (see efem_np.train.loop.CPU_RECIPE); 'authors': exactly theirs")
+                        "short CPU run learn (see efem_np.train.config.CPU_RECIPE); 'authors': exactly theirs")
     p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default: 1e-4, as the authors)")
     p.add_argument("--architecture", choices=("mug", "kitchen", "chair"), metavar="CATEGORY",
                    help="use another category's network (e.g. 'mug' for chairs: no attention layers and "
@@ -200,7 +200,7 @@ def _add_train(subparsers) -> None:
                    help="where the network trains: 'cpu' (default) or 'cuda[:N]' (a CUDA build of torch); "
                         "checkpoints resume on either")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="set a number field of the training recipe (efem_np.train.loop.TrainConfig), e.g. "
+                   help="set a number field of the training recipe (efem_np.train.config.TrainConfig), e.g. "
                         "w_sign=1 or clean_iterations=2000; may be repeated")
     p.add_argument("--views", type=int, nargs=2, metavar=("LO", "HI"),
                    help="depth views per training example, drawn from LO to HI (default: the category's, mugs "
@@ -242,7 +242,8 @@ def _cmd_train(args) -> int:
 
     # Looked up, not imported here: torch belongs to efem_np.train only.
     require("torch", "train", f"{PROG} train")
-    from .train.loop import TrainConfig, train
+    from .train.config import TrainConfig
+    from .train.loop import train
 
     if args.batch < 1:
         raise ValueError(f"--batch must be >= 1; got {args.batch}")
@@ -263,7 +264,7 @@ def _cmd_train(args) -> int:
         if path is not None and not os.path.exists(path):
             raise FileNotFoundError(f"{flag} {path} does not exist")
     work = Path(args.work_dir) if args.work_dir else out.with_name(out.stem + ".train")
-    from .train.loop import network_for
+    from .train.config import network_for
 
     extra = {}
     if args.architecture is not None:

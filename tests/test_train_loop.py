@@ -21,12 +21,14 @@ from efem_np.config import NetworkConfig  # noqa: E402
 from efem_np.nn import Decoder, Encoder, Latent  # noqa: E402
 from efem_np.nn.params import random_parameters  # noqa: E402
 from efem_np.nn.weights import load_weights, save_weights  # noqa: E402
-from efem_np.train.codebook import build_codebook  # noqa: E402
 from efem_np.train.augment import AugmentConfig, _ball_removal, make_sample, random_rotation  # noqa: E402
 from efem_np.train.export import export_numpy  # noqa: E402
-from efem_np.train.loop import (TrainConfig, _batch, _ShapeStream, _val_inputs, export_checkpoint,  # noqa: E402
-                                load_checkpoint, network_for, train)
+from efem_np.train.checkpoint import export_checkpoint, load_checkpoint  # noqa: E402
+from efem_np.train.codebook import build_codebook  # noqa: E402
+from efem_np.train.config import TrainConfig, network_for  # noqa: E402
+from efem_np.train.loop import train  # noqa: E402
 from efem_np.train.model import InnerDecoder, ShapePriorNet, sdf_loss_terms  # noqa: E402
+from efem_np.train.stream import ShapeStream, training_batch, validation_inputs  # noqa: E402
 
 TINY = NetworkConfig(feat_dims=(8, 8, 16, 16, 32, 32, 64), down_sample_factors=(2, 2, 2), num_knn=8, c_dim=32,
                      center_hidden=16, decoder_hidden=32, decoder_blocks=2, n_points=256)
@@ -287,17 +289,17 @@ def test_train_config_presets_and_schedule():
 
 
 def test_shape_stream_covers_every_shape_each_epoch():
-    stream = _ShapeStream(5, 3, seed=1)
+    stream = ShapeStream(5, 3, seed=1)
     flat = sum((stream.indices(it) for it in range(10)), [])
     for e in range(6):
         assert sorted(flat[5 * e:5 * e + 5]) == list(range(5))
-    assert _ShapeStream(5, 3, seed=1).indices(7) == stream.indices(7)
+    assert ShapeStream(5, 3, seed=1).indices(7) == stream.indices(7)
 
 
 # -- the loop ----------------------------------------------------------------------------------------------
 def _loss_on(model, shapes, cfg, it=0):
     surfaces = [s["surface"] for s in shapes]
-    pts, q, gt, _ = _batch(shapes, surfaces, _ShapeStream(len(shapes), cfg.batch_size, cfg.seed), cfg, it)
+    pts, q, gt, _ = training_batch(shapes, surfaces, ShapeStream(len(shapes), cfg.batch_size, cfg.seed), cfg, it)
     with torch.no_grad():
         out = model(pts, q)
         uni, nss = sdf_loss_terms(out["sdf"], gt, cfg.augment.n_uniform)
@@ -529,7 +531,7 @@ def test_shape_stream_balances_classes():
     from collections import Counter
 
     classes = ["mug"] * 6 + ["can"] * 2
-    stream = _ShapeStream(8, 4, seed=0, classes=classes)
+    stream = ShapeStream(8, 4, seed=0, classes=classes)
     assert stream.n == 12                           # max class size × classes, as the authors
     flat = sum((stream.indices(it) for it in range(30)), [])   # 10 whole epochs
     counts = Counter(classes[i] for i in flat)
@@ -584,7 +586,7 @@ def _initial_model(cfg, train_cache, tmp_path):
 
 
 def test_calibrated_initialisation(caches, tmp_path):
-    from efem_np.train.loop import _normalize_decoder_inputs
+    from efem_np.train.initial import normalize_decoder_inputs
 
     train_cache, _ = caches
     cfg = tiny_cfg(recipe="cpu", codebook=False)
@@ -593,7 +595,8 @@ def test_calibrated_initialisation(caches, tmp_path):
     assert ckpt["scale_factor"] == factor and factor != cfg.network.scale_factor
     model = ShapePriorNet.from_numpy(weights.params, weights.config)
     shapes = train_cache.items
-    batch = _batch(shapes, [s["surface"] for s in shapes], _ShapeStream(len(shapes), cfg.batch_size, cfg.seed), cfg, 0)
+    stream = ShapeStream(len(shapes), cfg.batch_size, cfg.seed)
+    batch = training_batch(shapes, [s["surface"] for s in shapes], stream, cfg, 0)
     with torch.no_grad():
         z_so3, z_inv, scale, center = model.encode(batch[0])
     # the median initial scale is the target, and the centre offset starts at exactly zero
@@ -604,7 +607,7 @@ def test_calibrated_initialisation(caches, tmp_path):
     torch.manual_seed(cfg.seed)
     plain = ShapePriorNet(weights.config)
     w_before = plain.decoder.fc_in.weight.detach().clone()
-    rms = _normalize_decoder_inputs(plain, batch)
+    rms = normalize_decoder_inputs(plain, batch)
     c = weights.config.c_dim
     for cols, key in ((slice(0, c), "inner"), (slice(c, c + 1), "length"), (slice(c + 1, 2 * c + 1), "z_inv")):
         assert 0 < rms[key] < 10
@@ -650,11 +653,11 @@ def test_init_from_copies_matching_parameters_and_the_scale_factor(caches, tmp_p
     assert any(k.startswith("encoder.Q_list.") for k in info["fresh_names"])  # attention queries
     assert load_weights(run.weights_path).training_card["init_from"]["copied"] == info["copied"]
     # nothing in common is an error that names the argument
-    from efem_np.train.loop import _warm_start
+    from efem_np.train.checkpoint import warm_start
     renamed = dict(donor_ckpt, model={"other." + k: v for k, v in donor_ckpt["model"].items()})
     torch.save(renamed, tmp_path / "renamed.pt")
     with pytest.raises(ValueError, match="init_from"):
-        _warm_start(ShapePriorNet(TINY), tmp_path / "renamed.pt")
+        warm_start(ShapePriorNet(TINY), tmp_path / "renamed.pt")
 
 
 def test_export_checkpoint_current_and_best(caches, tmp_path):
@@ -703,10 +706,10 @@ def test_consistency_pairs_draw_each_shape_twice_with_other_views(caches):
     shapes = train_cache.items
     clean = tiny_cfg().augment.replace(augment=False)  # views + noise only, so points lie near their surface
     cfg = tiny_cfg(batch_size=4, w_consistency=1.0, augment=clean)
-    stream = _ShapeStream(len(shapes), cfg.batch_size, cfg.seed)
-    pts, _, _, _ = _batch(shapes, [s["surface"] for s in shapes], stream, cfg, 0)
+    stream = ShapeStream(len(shapes), cfg.batch_size, cfg.seed)
+    pts, _, _, _ = training_batch(shapes, [s["surface"] for s in shapes], stream, cfg, 0)
     idx = stream.indices(0)
-    plain = _batch(shapes, [s["surface"] for s in shapes], stream, tiny_cfg(batch_size=4, augment=clean), 0)[0]
+    plain = training_batch(shapes, [s["surface"] for s in shapes], stream, tiny_cfg(batch_size=4, augment=clean), 0)[0]
     assert torch.equal(pts[:2], plain[:2])  # the first half is the plain batch's first half
     assert not torch.equal(pts[:2], pts[2:])  # same shapes, other samplings
     # each pair holds points of one shape: the nearest surface point of its own shape is close
@@ -729,9 +732,9 @@ def test_consistency_pairs_draw_each_shape_twice_with_other_views(caches):
 def test_validation_views_follow_val_view_range(caches):
     _, val_cache = caches
     shapes = val_cache.items
-    one_view = _val_inputs(shapes, tiny_cfg(val_view_range=(1, 1)))
-    own = _val_inputs(shapes, tiny_cfg())
-    assert _val_inputs(shapes, tiny_cfg(val_view_range=tiny_cfg().augment.view_range))[0][0].tobytes() == \
+    one_view = validation_inputs(shapes, tiny_cfg(val_view_range=(1, 1)))
+    own = validation_inputs(shapes, tiny_cfg())
+    assert validation_inputs(shapes, tiny_cfg(val_view_range=tiny_cfg().augment.view_range))[0][0].tobytes() == \
         own[0][0].tobytes()
     assert one_view[0][0].tobytes() != own[0][0].tobytes()
     for bad in ((3, 2), (0, 4), (1,)):
@@ -745,10 +748,10 @@ def test_clean_iterations_turn_augmentation_off_then_on(caches):
     surfaces = [s["surface"] for s in shapes]
     aug = tiny_cfg().augment.replace(object_prob=1.0, aug_ratio=0.5)
     cfg = tiny_cfg(augment=aug, clean_iterations=2)
-    stream = _ShapeStream(len(shapes), cfg.batch_size, cfg.seed)
+    stream = ShapeStream(len(shapes), cfg.batch_size, cfg.seed)
     for it, clean in ((0, True), (1, True), (2, False)):
-        got = _batch(shapes, surfaces, stream, cfg, it)[0]
-        off = _batch(shapes, surfaces, stream, cfg.replace(augment=aug.replace(augment=False)), it)[0]
+        got = training_batch(shapes, surfaces, stream, cfg, it)[0]
+        off = training_batch(shapes, surfaces, stream, cfg.replace(augment=aug.replace(augment=False)), it)[0]
         assert torch.equal(got, off) == clean, it
     with pytest.raises(ValueError, match="clean_iterations"):
         tiny_cfg(clean_iterations=-1)
@@ -841,7 +844,7 @@ def test_input_gain_is_the_normalised_function_at_init_and_folds_into_fc_in():
     """The gain lever starts from the same function as the cpu recipe's weight scaling, and a
     trained GainDecoder is an InnerDecoder with ``fc_in.weight * gain`` (what export would store)."""
     bc = _bench_convergence()
-    from efem_np.train.loop import _scale_decoder_inputs
+    from efem_np.train.initial import scale_decoder_inputs
 
     torch.manual_seed(0)
     cfg = TINY.replace(c_dim=8)
@@ -854,7 +857,7 @@ def test_input_gain_is_the_normalised_function_at_init_and_folds_into_fc_in():
     w0 = gain.fc_in.weight.detach().clone()
     with torch.no_grad():
         gain.set_gains(z_so3, z_inv, q)
-        _scale_decoder_inputs(scaled, z_so3, z_inv, q)
+        scale_decoder_inputs(scaled, z_so3, z_inv, q)
         torch.testing.assert_close(gain(z_so3, z_inv, q), scaled(z_so3, z_inv, q), rtol=1e-5, atol=1e-6)
         # the gains leave the weights at their default size; the weight scaling grows them many times
         torch.testing.assert_close(gain.fc_in.weight, w0)

@@ -43,8 +43,9 @@ import torch  # noqa: E402
 
 from efem_np.train._cache import load_shapes, open_cache  # noqa: E402
 from efem_np.train.augment import AugmentConfig  # noqa: E402
-from efem_np.train.loop import (LOG_NAME, TrainConfig, _scale_decoder_inputs, decoder_input_rms,  # noqa: E402
-                                network_for, train)
+from efem_np.train.config import TrainConfig, network_for  # noqa: E402
+from efem_np.train.initial import decoder_input_rms, scale_decoder_inputs  # noqa: E402
+from efem_np.train.loop import LOG_NAME, train  # noqa: E402
 from efem_np.train.model import InnerDecoder, channel_equi_vec_normalize, sdf_loss_terms  # noqa: E402
 
 #: Recipe variants of part (b): TrainConfig fields on top of the `cpu` recipe (quarter width,
@@ -99,10 +100,11 @@ def run_prior(args) -> None:
         out.mkdir(parents=True, exist_ok=True)
         (out / "variant.json").write_text(json.dumps({"variant": name, "extra": extra, "threads": args.threads,
                                                       "config": cfg.to_dict()}, indent=1, default=str))
+        import efem_np.train.initial as initial
         import efem_np.train.loop as loop
 
         n_freq = VARIANTS[name].get("pe_freqs", 0)
-        original, original_scaling = loop.ShapePriorNet, loop._scale_decoder_inputs
+        original, original_scaling = loop.ShapePriorNet, initial.scale_decoder_inputs
         if n_freq:
             # measured in torch only: the weight format and the NumPy decoder have no PE yet
             loop.ShapePriorNet = _with_pe_decoder(original, n_freq)
@@ -110,12 +112,12 @@ def run_prior(args) -> None:
             if not cfg.normalize_decoder_inputs:
                 raise SystemExit("bench_convergence: the gain variant replaces the input normalisation; leave it on")
             loop.ShapePriorNet = _with_decoder(original, GainDecoder)
-            loop._scale_decoder_inputs = lambda dec, z_so3, z_inv, q: dec.set_gains(z_so3, z_inv, q)
+            initial.scale_decoder_inputs = lambda dec, z_so3, z_inv, q: dec.set_gains(z_so3, z_inv, q)
         try:
             result = train(args.cache, args.val_cache, out, cfg, threads=args.threads, export=False,
                            progress=not args.quiet)
         finally:
-            loop.ShapePriorNet, loop._scale_decoder_inputs = original, original_scaling
+            loop.ShapePriorNet, initial.scale_decoder_inputs = original, original_scaling
         print(f"{tag}: {result.iterations} iterations, best IoU {result.best_iou:.3f} at {result.best_iteration}, "
               f"{result.wall_time_s / 60:.1f} min")
 
@@ -177,7 +179,7 @@ class GainDecoder(InnerDecoder):
     """`InnerDecoder` whose first layer sees its three input groups multiplied by fixed gains
     (``fc_in.weight * gain`` column-wise), to measure the lever: the gains bring each group to RMS 1
     at initialisation while the weights keep their default size, so Adam's steps are as large
-    relative to them as anywhere else. (`_scale_decoder_inputs` gives the same function at
+    relative to them as anywhere else. (`scale_decoder_inputs` gives the same function at
     initialisation by scaling the weights up instead.) The gains fold into ``fc_in`` at export."""
 
     def __init__(self, cfg):
@@ -242,7 +244,7 @@ class _Fit:
             if args.pe:
                 self.dec.inner_rms.fill_(float(torch.einsum("bcx,bmx->bmc", z_so3, q0).square().mean().sqrt()))
         if args.normalize_inputs:
-            _scale_decoder_inputs(self.dec, z_so3, z_inv, q0)
+            scale_decoder_inputs(self.dec, z_so3, z_inv, q0)
         if args.gain:
             with torch.no_grad():
                 self.dec.set_gains(z_so3, z_inv, q0)
@@ -314,23 +316,24 @@ def run_twostage(args) -> None:
     decoder frozen for `--freeze` iterations; after that the SDF loss trains both (end-to-end
     fine-tune). The training shapes are canonical, so the target needs no rotation.
     """
-    from efem_np.train.loop import (_batch, _calibrate_scale, _ShapeStream, _val_inputs, _validate, _zero_center_head,
-                                    _log)
+    from efem_np.train.initial import calibrate_scale, zero_center_head
+    from efem_np.train.loop import _log, _validate
+    from efem_np.train.stream import ShapeStream, training_batch, validation_inputs
     from efem_np.train.model import ShapePriorNet
 
     torch.set_num_threads(args.threads)
     shapes = load_shapes(open_cache(args.cache), what="training cache")
-    val = _val_inputs(load_shapes(open_cache(args.val_cache), what="validation cache"),
+    val = validation_inputs(load_shapes(open_cache(args.val_cache), what="validation cache"),
                       variant_config("base", args.iterations))
     fit = torch.load(Path(args.fit) / "fit.pt", weights_only=True)
     n_freq = json.loads((Path(args.fit) / "curve.json").read_text())["args"].get("pe", 0)
     cfg = variant_config("base", args.iterations, batch=args.batch, lr=args.lr)
     torch.manual_seed(cfg.seed)
     model = (_with_pe_decoder(ShapePriorNet, n_freq) if n_freq else ShapePriorNet)(cfg.network)
-    _zero_center_head(model)
-    stream = _ShapeStream(len(shapes), cfg.batch_size, cfg.seed)
+    zero_center_head(model)
+    stream = ShapeStream(len(shapes), cfg.batch_size, cfg.seed)
     surfaces = [s["surface"] for s in shapes]
-    model = _calibrate_scale(model, _batch(shapes, surfaces, stream, cfg, 0), 1.0)
+    model = calibrate_scale(model, training_batch(shapes, surfaces, stream, cfg, 0), 1.0)
     model.decoder.load_state_dict(fit["decoder"])
     model.decoder._calibrate = False  # the fit's inner-product RMS came with its state
     if fit["table"]["z"].shape[0] != len(shapes):
@@ -354,7 +357,7 @@ def run_twostage(args) -> None:
         for g, scale in zip(opt.param_groups, (1.0, args.decoder_lr_scale)):
             g["lr"] = cfg.lr_at(it) * scale
         t_it = time.monotonic()
-        points, queries, sdf_gt, noise = _batch(shapes, surfaces, stream, cfg, it)
+        points, queries, sdf_gt, noise = training_batch(shapes, surfaces, stream, cfg, it)
         ids = torch.tensor(stream.indices(it))
         with torch.no_grad():
             z_t, zi_t = table(ids)

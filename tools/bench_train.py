@@ -35,7 +35,7 @@ import torch  # noqa: E402
 
 from efem_np.config import NetworkConfig  # noqa: E402
 from efem_np.train.augment import AugmentConfig, make_sample  # noqa: E402
-from efem_np.train.loop import network_for  # noqa: E402
+from efem_np.train.config import network_for  # noqa: E402
 from efem_np.train.model import ShapePriorNet, sdf_loss_terms  # noqa: E402
 
 

@@ -21,7 +21,7 @@ def main(argv=None):
                    help="the checkpoint iteration's model (default) or the best by validation IoU so far")
     p.add_argument("--val-cache", help="the run's validation cache (recorded in the card)")
     args = p.parse_args(argv)
-    from efem_np.train.loop import export_checkpoint
+    from efem_np.train.checkpoint import export_checkpoint
     try:
         path = export_checkpoint(args.checkpoint, args.cache, args.out, model=args.model, val_cache_dir=args.val_cache)
     except (ValueError, FileNotFoundError) as e:

@@ -20,8 +20,8 @@ _WHERE = {
     "export_numpy": "export", "save_prior": "export", "to_authors_state_dict": "export",
     "write_authors_checkpoint": "export", "state_dict_from_authors": "export",
     "config_from_state_dict": "export", "check_state_dict": "export", "convert_checkpoint": "export",
-    "TrainConfig": "loop", "TrainResult": "loop", "train": "loop", "network_for": "loop",
-    "export_checkpoint": "loop",
+    "TrainConfig": "config", "network_for": "config", "TrainResult": "loop", "train": "loop",
+    "export_checkpoint": "checkpoint",
     "AugmentConfig": "augment", "make_sample": "augment",
 }
 

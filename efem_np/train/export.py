@@ -1,6 +1,7 @@
 """Export a trained `ShapePriorNet`, and convert the authors' EFEM checkpoints (needs torch).
 
 - `export_numpy` / `save_prior`: our ``.npz`` weight format (`efem_np.nn.weights`).
+- `export_run`: the weight file of a training run, with its codebook and training card.
 - `to_authors_state_dict` / `write_authors_checkpoint`: the authors' checkpoint layout (reference §1.6),
   e.g. to feed our priors to their code or to test the converter.
 - `state_dict_from_authors`, `config_from_state_dict`, `check_state_dict`, `convert_checkpoint`: the
@@ -11,35 +12,35 @@ from __future__ import annotations
 
 import os
 import pathlib
+import platform
 import pickle
 import re
+import time
 from collections import OrderedDict
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
 
+from .._json import json_safe
+from .._parallel import usable_cores
 from ..config import NetworkConfig
+from ..families import FAMILIES
 from ..io import file_digest
 from ..nn.params import parameter_shapes
+from ..solver.codebook import codebook_arrays
+from ._cache import cache_names, cache_source
+from .codebook import build_codebook
 from .model import ShapePriorNet
 
-__all__ = ["CATEGORY_PRESETS", "export_numpy", "save_prior", "to_authors_state_dict",
+__all__ = ["export_numpy", "save_prior", "export_run", "to_authors_state_dict",
            "write_authors_checkpoint", "state_dict_from_authors", "config_from_state_dict",
            "check_state_dict", "load_authors_checkpoint", "convert_checkpoint"]
 
 AUTHORS_PREFIX = "network_dict."
 
-#: What the shapes of a checkpoint do not tell, per authors' prior (reference §1.1), and the
-#: category names written into the weight file by default.
-CATEGORY_PRESETS = {
-    "mug": {"config": {"down_sample_factors": (2, 4, 4), "n_points": 512, "center_pred_scale": False},
-            "categories": ["mug"]},
-    "kitchen": {"config": {"down_sample_factors": (2, 4, 4), "n_points": 512, "center_pred_scale": True},
-                "categories": ["bottle", "bowl", "can", "mug"]},
-    "chair": {"config": {"down_sample_factors": (4, 4, 4), "n_points": 1024, "center_pred_scale": False},
-              "categories": ["chair"]},
-}
+#: The `NetworkConfig` fields that the shapes of a checkpoint do not tell: the family's (reference §1.1).
+_NOT_IN_SHAPES = ("down_sample_factors", "n_points", "center_pred_scale")
 
 
 # -- our format ----------------------------------------------------------------------------------------
@@ -57,6 +58,67 @@ def save_prior(model: ShapePriorNet, path, *, categories: Sequence[str], up_axis
 
     return save_weights(path, export_numpy(model), model.cfg, categories=categories, up_axis=up_axis,
                         training_card=training_card, extra_arrays=extra_arrays)
+
+
+# -- the weight file of a training run ---------------------------------------------------------------------
+def export_run(model, state: dict, cfg, weights_path, train_cache, cache_dir, val_cache, val_cache_dir, *,
+               n_val: int, finished: bool) -> pathlib.Path:
+    """Write the weight file of a training run: its best model (else `model`), the codebook built
+    from `train_cache`, and the training card (data, schedule, IoUs, losses, machine)."""
+    chosen = "best" if state["best_model"] is not None else "final"
+    out_model = model
+    if state["best_model"] is not None:
+        out_model = ShapePriorNet(model.cfg)
+        out_model.load_state_dict(state["best_model"])
+    out_model.eval()
+    extra = None
+    codebook_meta = None
+    t0 = time.monotonic()
+    if cfg.codebook:
+        cb = build_codebook(out_model, train_cache, n_store=cfg.codebook_points, noise_std=cfg.augment.noise_std,
+                            seed=cfg.seed, category=cfg.category)
+        extra = codebook_arrays(cb)
+        codebook_meta = {**cb["meta"], "n_shapes": int(len(cb["names"])), "build_s": round(time.monotonic() - t0, 2)}
+
+    card = {
+        "trainer": "efem_np.train.loop",
+        "category": cfg.category,
+        "data": {"n_train_shapes": len(train_cache), "n_val_shapes": n_val,
+                 "train": cache_source(train_cache, cache_dir),
+                 "val": cache_source(val_cache, val_cache_dir) if val_cache is not None else None,
+                 "train_names_head": cache_names(train_cache)[:5], "seed": cfg.seed,
+                 "frame": "normalised canonical: Z up, bbox centre 0, longest side 1"},
+        "iterations": state["iteration"], "iterations_planned": cfg.iterations, "finished": finished,
+        "batch_size": cfg.batch_size, "wall_time_s": round(state["elapsed_s"], 1),
+        "s_per_iteration": round(state["elapsed_s"] / max(state["iteration"], 1), 3),
+        "machine": _machine(),
+        "val_iou": {"final": json_safe(state["last_iou"]), "best": json_safe(state["best_iou"]),
+                    "best_iteration": state["best_iteration"], "exported": chosen,
+                    "curve": [[int(i), float(v)] for i, v in state["val_history"]][-50:]},
+        "loss_curve": _loss_curve(state["history"]),
+        "skipped_steps": state["skipped"],
+        "network": model.cfg.to_dict(),
+        "train_config": {k: v for k, v in cfg.to_dict().items() if k != "network"},
+        "codebook": codebook_meta,
+        "init_from": state.get("init_from"),
+    }
+    categories = list(cfg.categories) if cfg.categories else list(FAMILIES[cfg.category].categories)
+    return pathlib.Path(save_prior(out_model, weights_path, categories=categories, up_axis=cfg.up_axis,
+                                   training_card=card, extra_arrays=extra))
+
+
+def _loss_curve(history: list, points: int = 12) -> list:
+    """[iteration, mean loss] over `points` equal windows of the logged history."""
+    if not history:
+        return []
+    chunks = np.array_split(np.arange(len(history)), min(points, len(history)))
+    return [[int(history[c[-1]]["iteration"]), float(np.mean([history[i]["loss"] for i in c]))] for c in chunks if len(c)]
+
+
+def _machine() -> dict:
+    return {"cpu_count": os.cpu_count(), "usable_cpus": usable_cores(), "torch_threads": torch.get_num_threads(),
+            "platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+            "python": platform.python_version(), "torch": torch.__version__, "numpy": np.__version__}
 
 
 # -- the authors' format ---------------------------------------------------------------------------------
@@ -143,14 +205,14 @@ def config_from_state_dict(sd: Mapping[str, Any], category: str, **overrides) ->
     From the shapes: ``feat_dims`` (``V_list.{i}.lin``), ``atten_start_layer`` (lowest ``Q_list``
     index, else 100), ``res_global_start_layer`` (layers minus the number of global convs, None if
     there are none), ``c_dim`` (``conv_c``), ``center_hidden`` (``fc_center.fc0``),
-    ``decoder_hidden`` and ``decoder_blocks``. From `category` (`CATEGORY_PRESETS`: 'mug', 'kitchen',
-    'chair'): ``down_sample_factors``, ``n_points``, ``center_pred_scale``. Every other field keeps the
+    ``decoder_hidden`` and ``decoder_blocks``. From `category`, a family of `efem_np.families` ('mug',
+    'kitchen', 'chair'): ``down_sample_factors``, ``n_points``, ``center_pred_scale``. Every other field keeps the
     authors' value (the `NetworkConfig` defaults). Keyword `overrides` replace any field last.
 
     The result is not checked against the shapes; call `check_state_dict` for that.
     """
-    if category not in CATEGORY_PRESETS:
-        raise ValueError(f"The parameter `category` must be one of {', '.join(map(repr, CATEGORY_PRESETS))}; "
+    if category not in FAMILIES:
+        raise ValueError(f"The parameter `category` must be one of {', '.join(map(repr, FAMILIES))}; "
                          f"got {category!r}")
     layers = _indices(sd, "encoder.V_list.", ".lin.weight")
     if not layers:
@@ -171,7 +233,8 @@ def config_from_state_dict(sd: Mapping[str, Any], category: str, **overrides) ->
         decoder_hidden=_shape(sd, "decoder.fc_in.weight", "`decoder_hidden`")[0],
         decoder_blocks=len(blocks),
     )
-    fields.update(CATEGORY_PRESETS[category]["config"])
+    family = NetworkConfig(**FAMILIES[category].network)
+    fields.update({k: getattr(family, k) for k in _NOT_IN_SHAPES})
     fields.update(overrides)
     return NetworkConfig(**fields)
 
@@ -275,7 +338,7 @@ def convert_checkpoint(ckpt_path, out_path, *, category: str, categories: Sequen
     cfg = config_from_state_dict(sd, category, **overrides)
     check_state_dict(sd, cfg)
     if categories is None:
-        categories = CATEGORY_PRESETS[category]["categories"]
+        categories = FAMILIES[category].categories
     card = {
         "source": "converted from an authors' EFEM checkpoint (JiahuiLei/EFEM)",
         "source_checkpoint": os.path.basename(str(ckpt_path)),
