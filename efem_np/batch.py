@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ._errors import one_line
+from .families import DEFAULT_FAMILY
 from ._parallel import usable_cores
 
 __all__ = ["BatchSummary", "find_scenes", "result_path", "segment_many"]
@@ -275,7 +276,7 @@ def _connect(client, n_workers, threads):
                     f"{type(client).__name__}")
 
 
-def segment_many(paths, priors=("mug",), *, out_dir, client=None, n_workers: int | None = None,
+def segment_many(paths, priors=(DEFAULT_FAMILY,), *, out_dir, client=None, n_workers: int | None = None,
                  threads_per_worker: int = 1, preset=None, seed: int = 0, up_axis: str = "z", mesh_dir=None,
                  png: bool = False, overwrite: bool = False, progress: bool = False,
                  format: str = "npz") -> BatchSummary:

@@ -19,6 +19,7 @@ import os
 import sys
 
 from ._errors import one_line
+from .families import DEFAULT_FAMILY, FAMILIES
 
 __all__ = ["main"]
 
@@ -164,7 +165,7 @@ def _add_train(subparsers) -> None:
                     "validate it by occupancy IoU on held-out shapes, and export the best model with "
                     "its pose-retrieval codebook to a weight file. Checkpoints go to the work folder; "
                     "running the same command again resumes. Needs torch (the 'train' extra).")
-    p.add_argument("--category", required=True, choices=("mug", "kitchen", "chair"),
+    p.add_argument("--category", required=True, choices=tuple(FAMILIES),
                    help="which of the authors' recipes (network, augmentation, schedule) to follow")
     p.add_argument("--cache", required=True, metavar="DIR", help="shape cache of the training shapes")
     p.add_argument("--val-cache", metavar="DIR", help="shape cache of held-out shapes (default: no validation)")
@@ -178,7 +179,7 @@ def _add_train(subparsers) -> None:
                    help="'cpu' (default): the authors' recipe plus a calibrated initialisation that lets a "
                         "short CPU run learn (see efem_np.train.config.CPU_RECIPE); 'authors': exactly theirs")
     p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default: 1e-4, as the authors)")
-    p.add_argument("--architecture", choices=("mug", "kitchen", "chair"), metavar="CATEGORY",
+    p.add_argument("--architecture", choices=tuple(FAMILIES), metavar="CATEGORY",
                    help="use another category's network (e.g. 'mug' for chairs: no attention layers and "
                         "N_O = 512, about 4x cheaper per iteration on a CPU; default: the category's own)")
     p.add_argument("--width-scale", type=float, default=1.0, metavar="S",
@@ -365,7 +366,7 @@ def _cmd_segment(args) -> int:
             raise ValueError(f"--png must be a .png file; got {args.png!r}")
         require("matplotlib", "viz", "--png")
     preset = _preset_from_args(args)
-    seg = segment(scene, priors=tuple(args.prior or ("mug",)), preset=preset, seed=args.seed,
+    seg = segment(scene, priors=tuple(args.prior or (DEFAULT_FAMILY,)), preset=preset, seed=args.seed,
                   progress=not args.quiet, up_axis=args.up_axis, max_points=args.max_points or None,
                   units=args.units)
     for text in seg.notes:
@@ -491,7 +492,7 @@ def _cmd_segment_many(args) -> int:
     from .batch import segment_many
 
     preset = _preset_from_args(args)
-    summary = segment_many(args.scenes, tuple(args.prior or ("mug",)), out_dir=args.out, client=args.scheduler,
+    summary = segment_many(args.scenes, tuple(args.prior or (DEFAULT_FAMILY,)), out_dir=args.out, client=args.scheduler,
                            n_workers=args.workers, threads_per_worker=args.threads_per_worker, preset=preset,
                            seed=args.seed, up_axis=args.up_axis, mesh_dir=args.mesh_dir, png=args.png,
                            overwrite=args.overwrite, progress=not args.quiet, format=args.format)
@@ -661,7 +662,7 @@ def _cmd_explain(args) -> int:
     preset = _preset_from_args(args)
     everything, rows = [], []
     for scene in scenes:
-        _, fates = explain(scene, priors=tuple(args.prior or ("mug",)), preset=preset, seed=args.seed)
+        _, fates = explain(scene, priors=tuple(args.prior or (DEFAULT_FAMILY,)), preset=preset, seed=args.seed)
         print(format_fates(fates, str(scene)) + "\n")
         everything += fates
         rows.append({"scene": str(scene), "objects": [asdict(f) for f in fates]})

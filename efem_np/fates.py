@@ -31,6 +31,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .families import DEFAULT_FAMILY
+
 __all__ = ["FATES", "ObjectFate", "FateRecorder", "explain", "summarise", "format_fates", "best_match"]
 
 FATES = ("accepted", "poor mask", "never started", "died in phase 1", "drifted", "rejected",
@@ -201,7 +203,7 @@ def _fate_of(g: int, rec: FateRecorder, min_size: int, p1_steps: int) -> tuple[s
     return phase, ("duplicate or included" if phase == "removed in phase 2" else "duplicate"), step, started
 
 
-def explain(scene, *, priors=("mug",), preset=None, seed=0, up_axis: str = "z", max_points=None):
+def explain(scene, *, priors=(DEFAULT_FAMILY,), preset=None, seed=0, up_axis: str = "z", max_points=None):
     """Segment a ground-truth scene and give every object's fate.
 
     Parameters

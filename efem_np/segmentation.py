@@ -41,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .families import DEFAULT_FAMILY
 from .geometry import point_spacing
 
 __all__ = ["Segmentation", "segment"]
@@ -414,7 +415,7 @@ def _configs(preset, priors, names):
         for candidate in (name, prior.name):
             if candidate in shipped:
                 return candidate
-        return "mug"
+        return DEFAULT_FAMILY
 
     defaults = [default_for(p, n) for p, n in zip(priors, names)]
     if isinstance(preset, Mapping) and preset and all(k in names for k in preset):
@@ -483,7 +484,7 @@ def _rescaled_meshes(meshes, factor: float):
 DEFAULT_MAX_POINTS = 200_000
 
 
-def segment(points, normals=None, *, priors=("mug",), preset=None, seed=0, progress: bool = False,
+def segment(points, normals=None, *, priors=(DEFAULT_FAMILY,), preset=None, seed=0, progress: bool = False,
             up_axis: str = "z", max_points: int | None = DEFAULT_MAX_POINTS, callback=None,
             units: str = "m") -> Segmentation:
     """Find every instance of the prior categories in a scene (EFEM, reference §3).

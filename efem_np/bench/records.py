@@ -18,6 +18,7 @@ import pathlib
 from dataclasses import asdict
 
 from .._json import json_safe
+from ..families import DEFAULT_FAMILY
 
 __all__ = ["RECORD_VERSION", "read_json", "write_json", "as_stored", "reusable_scene", "reusable_result",
            "efem_key", "dbscan_key", "settings_digest"]
@@ -85,6 +86,6 @@ def settings_digest(preset, prior_spec, category) -> str:
     from ..solver.config import load_preset, preset_names
 
     shipped = set(preset_names())
-    default = next((c for c in (prior_spec, category) if c in shipped), "mug")
+    default = next((c for c in (prior_spec, category) if c in shipped), DEFAULT_FAMILY)
     settings = load_preset(preset, default=default).to_dict()
     return hashlib.sha1(json.dumps(as_stored(settings), sort_keys=True).encode()).hexdigest()

@@ -36,6 +36,7 @@ import time
 import numpy as np
 
 from .._errors import one_line
+from ..families import FAMILIES
 from .._json import json_safe
 from .._parallel import usable_cores
 from ..io import file_digest
@@ -370,7 +371,8 @@ def run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, m
                         job.update(prior=str(prior_info[bset.category][1]), preset=preset, seed=seed)
                         key = records.efem_key(spec_name, sha, preset, settings, seed, srec["sha1"])
                     else:
-                        cat = "object" if "+" in bset.category or bset.category == "kitchen" else bset.category
+                        group = "+" in bset.category or len(getattr(FAMILIES.get(bset.category), "categories", ())) > 1
+                        cat = "object" if group else bset.category
                         job.update(category=cat, setup=bset.setup)
                         key = records.dbscan_key(cat, bset.setup, srec["sha1"])
                     rec = _run_job(job, key, out / rel / f"{path.stem}.json", timeout)

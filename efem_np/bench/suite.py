@@ -37,6 +37,8 @@ import fnmatch
 import os
 import pathlib
 
+from ..families import FAMILIES, family_covering
+
 __all__ = ["SUITE", "RANGE_END_SUITE", "QUICK_SUITE", "QUICK_SCENE", "QUICK_EFEM", "METHODS", "LABELS",
            "PRIOR_FOR", "SCENE_SEED", "DEFAULT_SCENES_PER_SETUP", "SOURCES", "DATA_ENV", "BenchSet",
            "default_meshes_dir", "default_dev_scenes_dir", "check_methods", "suite_sets", "select_sets",
@@ -63,9 +65,8 @@ METHODS = ("efem", "dbscan")
 LABELS = {"efem": "EFEM", "dbscan": "DBSCAN"}
 """How the tables and pictures name each method."""
 
-PRIOR_FOR = {"mug": "mug", "chair": "chair", "kitchen": "kitchen", "bowl": "kitchen", "bottle": "kitchen",
-             "can": "kitchen"}
-"""The shipped prior EFEM uses for a scene category."""
+PRIOR_FOR = {**{c: f.name for f in reversed(FAMILIES.values()) for c in f.categories}, **{f: f for f in FAMILIES}}
+"""The shipped prior EFEM uses for a scene category: a family's own, else the family that covers it."""
 
 SCENE_SEED = 2_000_000
 """Scene ``i`` of a set has seed ``SCENE_SEED + 1000 * seed + i``."""
@@ -107,7 +108,9 @@ class BenchSet:
     @property
     def class_agnostic(self) -> bool:
         """Whether the set is scored class-agnostically (several categories, or a group prior)."""
-        return self.category == "kitchen" or PRIOR_FOR.get(self.category, self.category) != self.category
+        family = FAMILIES.get(self.category)
+        return ((family is not None and len(family.categories) > 1)
+                or PRIOR_FOR.get(self.category, self.category) != self.category)
 
 
 # -- the data root -----------------------------------------------------------------------------------
@@ -157,7 +160,6 @@ def check_methods(methods, name: str = "methods") -> tuple:
 def _dev_sets(root: pathlib.Path) -> list[BenchSet]:
     """One set per sub-folder of `root` holding scene files (or `root` itself if it holds them)."""
     from ..io import read_scene
-    from ..scenes._names import KITCHEN
 
     folders = [d for d in sorted(root.iterdir()) if d.is_dir() and any(d.glob("*.npz"))]
     if not folders and any(root.glob("*.npz")):
@@ -169,7 +171,8 @@ def _dev_sets(root: pathlib.Path) -> list[BenchSet]:
             continue
         first = read_scene(files[0])
         cats = first["categories"]
-        category = cats[0] if len(cats) == 1 else ("kitchen" if sorted(cats) == sorted(KITCHEN) else "+".join(cats))
+        family = family_covering(cats)
+        category = cats[0] if len(cats) == 1 else (family.name if family else "+".join(cats))
         out.append(BenchSet("dev", d.name, category, first["setup"], files))
     if not out:
         raise FileNotFoundError(f"development scene folder {str(root)!r} holds no scene files (.npz)")
@@ -266,10 +269,9 @@ def resolve_priors(priors) -> dict:
             raise FileNotFoundError(f"The parameter `priors` names the weight file {spec!r} for {cat!r}, which "
                                     f"does not exist")
         out[cat] = spec
-        if cat == "kitchen":  # the kitchen prior also serves the kitchen categories
-            for sub in ("bowl", "bottle", "can"):
-                if sub not in priors:
-                    out[sub] = spec
+        for sub in (c for c, f in PRIOR_FOR.items() if f == cat and c != cat):  # a family serves its categories
+            if sub not in priors:
+                out[sub] = spec
     return out
 
 

@@ -14,6 +14,7 @@ import pathlib
 
 import numpy as np
 
+from ..families import family_covering
 from .ap import MIN_REGION_SIZE, evaluate
 
 __all__ = ["pair_files", "evaluate_files", "format_table"]
@@ -150,7 +151,8 @@ def _group_name(scene: dict) -> str:
     if "category" in scene:
         return scene["category"]
     cats = scene["categories"]
-    return "kitchen" if sorted(cats) == ["bottle", "bowl", "can", "mug"] else "+".join(cats)
+    family = family_covering(cats)
+    return family.name if family is not None else "+".join(cats)
 
 
 def evaluate_files(gt, pred, *, class_agnostic: bool = False, min_region_size: int = MIN_REGION_SIZE,

@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+from ..families import DEFAULT_FAMILY
+
 __all__ = ["SolverConfig", "load_preset", "preset_names", "parse_override"]
 
 PRESET_DIR = Path(__file__).resolve().parent.parent / "presets"
@@ -346,7 +348,7 @@ def _read_yaml(path: Path) -> dict:
     return data
 
 
-def load_preset(preset=None, overrides: Mapping[str, Any] | None = None, *, default: str = "mug") -> SolverConfig:
+def load_preset(preset=None, overrides: Mapping[str, Any] | None = None, *, default: str = DEFAULT_FAMILY) -> SolverConfig:
     """A `SolverConfig` from a preset name, a YAML path, a mapping, or an existing config.
 
     Parameters
