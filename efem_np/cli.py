@@ -181,7 +181,7 @@ def _add_train(subparsers) -> None:
     p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default: 1e-4, as the authors)")
     p.add_argument("--architecture", choices=tuple(FAMILIES), metavar="CATEGORY",
                    help="use another category's network (e.g. 'mug' for chairs: no attention layers and "
-                        "N_O = 512, about 4x cheaper per iteration on a CPU; default: the category's own)")
+                        "N_O = 512, cheaper per iteration on a CPU; default: the category's own)")
     p.add_argument("--width-scale", type=float, default=1.0, metavar="S",
                    help="narrow the network: encoder widths and c_dim x S, decoder max(128, 256 S) (default: 1.0)")
     p.add_argument("--time-limit", type=float, metavar="MIN",

@@ -65,7 +65,7 @@ class DBSCANConfig:
         up to six planes holding 5 % of the scene each are removed (the boards and walls, which
         otherwise join every object into one blob); elsewhere that would cut planes through
         groups of objects, so only the support is removed. A chair ``room`` (2.5 cm voxels) removes
-        its floor and walls the same way.
+        up to six planes too, its floor and walls, each holding at least 3 % of the scene.
         """
         base = cls()
         if category == "chair":

@@ -29,8 +29,8 @@ from .encoder import Latent
 __all__ = ["Decoder"]
 
 # Rows per chunk of the MLP: large enough for efficient GEMMs, small enough that the activations
-# of one chunk stay in cache between the matmul and the elementwise passes. Measured with
-# tools/bench_network.py on 2 cores: 512–1024 rows are best, 4096 is 25 % slower.
+# of one chunk stay in cache between the matmul and the elementwise passes (tools/bench_network.py
+# compares chunk sizes).
 DEFAULT_CHUNK = 1024
 
 

@@ -27,8 +27,6 @@ orientation here only makes the generated sets easy to look at):
   base; square, trapezoid or round seat; solid, slatted or framed back, high or low, upright or
   reclined, flat or curved; with or without armrests; facing +y (the back on the −y side, as in
   the ShapeNet-derived evaluation chairs).
-
-Generation takes 10–40 ms per shape (chairs ~40 ms); meshes have 2k–20k faces.
 """
 
 from __future__ import annotations

@@ -26,7 +26,7 @@ Differences from the authors, on purpose:
 - **Both centres.** The authors keep only the encoder offset as ``center``; both are stored.
 - **2000 stored points per shape**, not 5000 (chairs 30000): retrieval is as accurate (see
   `efem_np.families`), and the clouds are most of a weight file.
-- ``pcl`` is float16 (a codebook of ~150 mugs × 5000 points is ~4.5 MB instead of 9). The weight
+- ``pcl`` is float16, half the size of float32 at a precision far below the mesh error. The weight
   format stores floating arrays as float32, so the file holds the float16 bit patterns as uint16
   (``meta["pcl_storage"]``); `load_codebook` turns them back into float16.
 """

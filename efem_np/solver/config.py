@@ -1,6 +1,7 @@
 """Solver hyper-parameters (`SolverConfig`) and the per-category YAML presets.
 
-Presets live in ``efem_np/presets/<name>.yaml`` and mirror the authors' inference configs
+Presets live in ``efem_np/presets/<name>.yaml``. Each starts from the authors' inference config
+for its scenes (named below), and the file itself says where it departs from it and why
 (reference §5.3):
 
 =================  ============================================================
@@ -118,10 +119,9 @@ class SolverConfig:
         back up by 1 / coarse_fraction for the size rule). Early proposals are many and blurry, and
         their neighbourhoods large, so this is where the decoder spends most of its time; W, the
         dedup masks and S1 are all estimated on the same subset, so they stay comparable across
-        proposals. 0 (the default) is the faithful method. With ``coarse_steps=15,
-        coarse_fraction=0.25`` and ``reject_mesh_resolution=64`` a scene takes about 2.5x less time
-        (README, "Segmentation speed"), but over the benchmark's 25 sets AP fell by 0.044 and AP50
-        by 0.059 on average (`tools/compare_bench.py`, README), so the presets leave it off.
+        proposals. 0 (the default) is the faithful method. The "fast" variant of the README sets
+        it; what it saves and what it costs in AP are measured there ("Segmentation speed"), and
+        the presets leave it off because it costs AP.
     support_planes, support_plane_distance, support_plane_fraction : int, float (m), float
         The scene's support planes that component seeds and mask completion set aside: the
         largest plane always (the table or floor), each further one (box walls, shelf boards) only
@@ -148,7 +148,7 @@ class SolverConfig:
         weight. With False they take none: no M-step draws them, so the encoder only ever sees
         points off the planes, and they count as no proposal's inliers. They can still fall in an
         output mask's |sdf| band. Meant for scenes where a prior would explain part of a box wall
-        or shelf board beside an object and feed it back to the encoder; no preset uses it yet.
+        or shelf board beside an object and feed it back to the encoder.
     neighbourhood_scale : float
         Speed, not in the authors' method (0: off): the E-step neighbourhood of a proposal of scale
         s is cut to the ball (or cylinder) of radius ``min(error_radius, neighbourhood_scale · s)``,
@@ -156,7 +156,7 @@ class SolverConfig:
         cube of the canonical frame (|q| ≤ 0.87), and beyond about 1.2 a trained prior's SDF is
         almost never within a threshold, so these points carry almost no weight. Almost: the
         few that do change a solve's random course, so results differ from the full
-        neighbourhood's, and no preset uses it until the benchmark says by how much.
+        neighbourhood's.
     gradient_band : bool
         Speed (False: the authors' computation): evaluate the SDF gradient, whose reverse pass is
         most of the decoder's work, only at neighbourhood points with |sdf| no larger than

@@ -14,7 +14,7 @@
   ``surface_overlap_points`` of its points are that instance's too; its mask then joins that
   instance's. Two solid objects cannot share most of their surface, so such a pair is one object
   fitted twice. The mask tests above cannot see this case: two fits of one tall mug that settle on
-  its upper and lower parts share a third of their points (mask IoU 0.31, inclusion 0.54), while
+  its upper and lower parts share only part of their points (too few for either mask rule), while
   their reconstructions coincide.
 
 Differences from the authors' code, on purpose: when every member of a group has S1 = 0 the

@@ -108,9 +108,9 @@ class TrainConfig:
         At a fresh start, multiply ``network.scale_factor`` so that the median predicted scale of
         the first training batch equals this (the factor found is kept in the checkpoint and in
         the exported weight file). None keeps the given factor, as the authors do (64000). Why:
-        with these shapes and this initialisation the authors' factor gives an initial scale of
-        about 0.05, so the decoder first sees queries magnified ~20×, and the 0.001-weighted
-        scale loss takes thousands of iterations to undo that (measured in weights/TRAINING.md).
+        with these shapes and this initialisation the authors' factor can leave the initial scale
+        far below 1, so the decoder first sees queries magnified many times, and the 0.001-weighted
+        scale loss takes thousands of iterations to undo that (weights/TRAINING.md).
     normalize_decoder_inputs : bool
         At a fresh start, divide the decoder's ``fc_in`` columns of each input group (the c inner
         products ``<z_so3_c, q>``, ``‖q‖``, the c invariants ``z_inv``) by the group's RMS over the

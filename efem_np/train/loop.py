@@ -177,7 +177,7 @@ def train(cache_dir, val_cache_dir, out_dir, cfg: TrainConfig, *, resume: bool =
     threads : int, optional
         torch intra-op threads and threads of the edge-convolution kernels (default
         ``EFEM_NP_THREADS``, else the usable cores). The previous torch setting is restored on
-        return. Small networks on a busy machine train several times faster with 1.
+        return. Small networks on a busy machine may train faster with 1 (thread contention).
     init_from : path, optional
         A fresh start (not a resume) takes its initial parameters from this training checkpoint,
         typically another category's prior: every parameter whose name and shape match is

@@ -55,7 +55,7 @@ _EPS = 1e-12  # the eps of F.normalize, used by every VN normalisation (referenc
 def _xyz_norm(x: torch.Tensor) -> torch.Tensor:
     """‖x_c‖ over the xyz dim 2, kept: ``sqrt(max(Σ x², tiny))``.
 
-    Far faster on CPU than `torch.linalg.vector_norm` over a strided middle dim (20× here). The
+    Far faster on CPU than `torch.linalg.vector_norm` over a strided middle dim. The
     clamp at the dtype's smallest normal number keeps the gradient finite at zero and changes the
     value only below ~1e-19, far under the 1e-12 of every normalisation that uses it.
     """
