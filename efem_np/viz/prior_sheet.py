@@ -44,8 +44,8 @@ def plot_prior_sheet(prior="mug", shapes=None, *, n: int = 8, category: str | No
         First procedural seed.
     ncols : int
     resolution : {16, 32, 64, 128, 256}
-        Marching-cubes resolution of the reconstructions, refined from 32³ (16³ for 16); the
-        solver uses 128, 64 is about 4× faster.
+        Marching-cubes resolution of the reconstructions, refined from 32³ (16³ for 16) near the
+        surface only, so the cost grows with the surface's cells; the solver uses 128.
     n_points : int, optional
         Points fed to the encoder; default the prior's N_O.
     n_views : int, optional
