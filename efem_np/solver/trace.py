@@ -242,8 +242,8 @@ def trace_segment(points, normals=None, *, keep_steps=(0,), min_weight: float = 
     keep_steps : sequence of int
         Global EM steps (0-based) whose E-step state is kept as stage ``step<S>`` besides the
         fixed stages (initial crops, converged, deduplicated, rejected, and the joint-phase ones).
-        Each kept state costs memory in proportion to the proposals' support: an index, a
-        weight and a flag per support entry.
+        Each kept state costs memory in proportion to the proposals' support: an index and a
+        weight per support entry.
     min_weight : float
         A proposal's points are those of its support with weight W at least this (0 < w ≤ 1).
     **segment_kwargs
