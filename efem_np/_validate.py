@@ -19,12 +19,13 @@ module of its type, whose package is then already imported.
 from __future__ import annotations
 
 import numbers
+import sys
 from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["PointArrays", "as_points", "as_point_cloud", "as_normals", "check_scalar", "check_choice",
-           "as_rotation", "as_rng"]
+__all__ = ["PointArrays", "as_points", "as_point_cloud", "as_normals", "check_scalar", "check_range",
+           "check_choice", "check_trimesh", "as_rotation", "as_rng"]
 
 _ZERO_NORMAL = 1e-6  # normals shorter than this are treated as missing
 
@@ -325,6 +326,20 @@ def check_scalar(value, name: str, *, kind=float, low=None, high=None, low_inclu
     return v
 
 
+
+def check_range(value, name: str, low=None, high=None) -> tuple[float, float]:
+    """Check a (low, high) pair of finite numbers with low <= high, ``low > `low` `` and ``high <= `high` ``."""
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise TypeError(f"The parameter `{name}` must be a (low, high) pair of numbers; got {value!r}") from None
+    ok = np.isfinite([lo, hi]).all() and lo <= hi and (low is None or lo > low) and (high is None or hi <= high)
+    if not ok:
+        bounds = ((f" with low > {low}" if low is not None else "")
+                  + (f" and high <= {high}" if high is not None else ""))
+        raise ValueError(f"The parameter `{name}` must be a (low, high) pair, low <= high{bounds}; got {value!r}")
+    return lo, hi
+
 def check_choice(value, name: str, choices):
     """Return `value` if it is one of `choices`; otherwise raise a ValueError listing them."""
     choices = tuple(choices)
@@ -338,6 +353,18 @@ def check_choice(value, name: str, choices):
         _fail(name, f"one of {listed}", f"{value!r:.60}")
     return value
 
+
+
+def check_trimesh(value, name: str = "mesh"):
+    """Return `value` if it is a `trimesh.Trimesh`, else raise a TypeError (with a hint for a Scene)."""
+    # A Trimesh can only exist once trimesh is imported, so it is looked up, never imported, here.
+    trimesh = sys.modules.get("trimesh")
+    if trimesh is None or not isinstance(value, trimesh.Trimesh):
+        hint = ""
+        if trimesh is not None and isinstance(value, trimesh.Scene):
+            hint = " (flatten a Scene with `read_mesh` or `scene.to_mesh()`)"
+        _fail(name, "a trimesh.Trimesh", f"{type(value).__name__}{hint}", TypeError)
+    return value
 
 def as_rotation(value, name: str = "rotation", *, dtype=np.float64, atol: float = 1e-4) -> np.ndarray:
     """Coerce a rotation to a new ``(3, 3)`` matrix.
