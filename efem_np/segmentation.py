@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .geometry import point_spacing
+from .geometry.pointcloud import NORMALS_METHOD, downsample, estimate_normals, point_spacing
 
 __all__ = ["Segmentation", "segment"]
 
@@ -222,59 +222,6 @@ _TAB20 = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 10
 
 
 # -- inputs ------------------------------------------------------------------------------------------
-
-#: How the normals of `segment` are estimated when none are given (said in `Segmentation.notes`).
-NORMALS_METHOD = ("Open3D PCA normals (radius 5x the median point spacing, at most 30 neighbours) oriented "
-                  "towards a viewpoint far above the scene")
-
-
-def estimate_normals(points: np.ndarray, up, *, max_nn: int = 30, radius_factor: float = 5.0,
-                     spacing: float | None = None) -> np.ndarray:
-    """Open3D normals oriented towards a viewpoint far above the centroid (see the module docstring)."""
-    import open3d as o3d
-
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-    if spacing is None:
-        spacing = point_spacing(points)
-    radius = radius_factor * spacing if spacing > 0 else 0.01
-    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=max_nn))
-    extent = float(np.ptp(points, axis=0).max()) if len(points) else 1.0
-    viewpoint = np.asarray(points, np.float64).mean(axis=0) + 10.0 * max(extent, 1e-3) * np.asarray(up)
-    pcd.orient_normals_towards_camera_location(viewpoint)
-    normals = np.asarray(pcd.normals, dtype=np.float32)
-    length = np.linalg.norm(normals, axis=1)
-    # Isolated points have no neighbourhood to fit: give them the up direction.
-    normals[~(length > 0.5)] = np.asarray(up, np.float32)
-    return normals
-
-
-def _downsample(points: np.ndarray, normals: np.ndarray, max_points: int, up):
-    """(points, normals, nearest): an Open3D voxel downsampling with at most `max_points` points
-    (the smallest such voxel, by bisection on a log scale) and, for every input point, the index
-    of its nearest downsampled point."""
-    import open3d as o3d
-
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
-    pcd.normals = o3d.utility.Vector3dVector(normals.astype(np.float64))
-    extent = float(np.ptp(points, axis=0).max())
-    lo, hi = 0.0, max(extent, 1e-6) / 10.0
-    while len(pcd.voxel_down_sample(hi).points) > max_points:
-        lo, hi = hi, hi * 2.0
-    for _ in range(14):
-        mid = np.sqrt(lo * hi) if lo > 0 else hi / 2.0
-        lo, hi = (mid, hi) if len(pcd.voxel_down_sample(mid).points) > max_points else (lo, mid)
-    thin = pcd.voxel_down_sample(hi)
-    out_pts = np.asarray(thin.points, dtype=np.float32)
-    out_nrm = np.asarray(thin.normals, dtype=np.float64)
-    length = np.linalg.norm(out_nrm, axis=1, keepdims=True)
-    # Averaged normals of a voxel straddling an edge can cancel; keep a unit vector anyway.
-    out_nrm = np.where(length > 1e-6, out_nrm / np.maximum(length, 1e-12), np.asarray(up, np.float64)[None])
-    out_nrm = out_nrm.astype(np.float32)
-    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(out_pts))
-    nns.knn_index()
-    idx, _ = nns.knn_search(o3d.core.Tensor(np.ascontiguousarray(points, dtype=np.float32)), 1)
-    return out_pts, out_nrm, idx.numpy()[:, 0].astype(np.int64)
-
 
 def _load_priors(priors):
     from .prior import ShapePrior, load_prior
@@ -534,7 +481,7 @@ def segment(points, normals=None, priors=("mug",), preset=None, seed=0, progress
     order = np.lexsort(np.concatenate([pts, nrm], axis=1).T[::-1])
     solve_pts, solve_nrm, nearest = pts[order], nrm[order], None
     if max_points is not None and len(solve_pts) > max_points:
-        solve_pts, solve_nrm, nearest = _downsample(solve_pts, solve_nrm, int(max_points), up)
+        solve_pts, solve_nrm, nearest = downsample(solve_pts, solve_nrm, int(max_points), up)
         thin_order = np.lexsort(np.concatenate([solve_pts, solve_nrm], axis=1).T[::-1])
         solve_pts, solve_nrm = solve_pts[thin_order], solve_nrm[thin_order]
         nearest = np.argsort(thin_order)[nearest]

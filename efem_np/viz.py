@@ -1166,7 +1166,7 @@ def plot_prior_sheet(prior="mug", shapes=None, *, n: int = 8, category: str | No
         Points fed to the encoder; default the prior's N_O.
     n_views : int, optional
         Take the input from this many virtual depth views of each mesh
-        (`efem_np.train.data.render_depth_views`, seeded), fused and resampled to `n_points`:
+        (`efem_np.geometry.render_depth_views`, seeded), fused and resampled to `n_points`:
         the partial input of ``tools/eval_prior.py``. Default: uniform surface samples.
     show_truth : bool
         Draw each true mesh (grey) with the input beside its reconstruction (meshes only).
@@ -1249,7 +1249,7 @@ def plot_prior_sheet(prior="mug", shapes=None, *, n: int = 8, category: str | No
     for i, (label, shape) in enumerate(items):
         is_mesh = isinstance(shape, trimesh.Trimesh)
         if is_mesh and n_views is not None:
-            from .train.data import render_depth_views
+            from .geometry.camera import render_depth_views
 
             seen = np.concatenate(render_depth_views(shape, n_views, rng=rng))
             pts = seen[rng.integers(0, len(seen), n_in)]

@@ -274,8 +274,8 @@ def test_a_dense_scene_is_solved_downsampled_and_every_point_labelled(prior, sce
     for k in range(len(seg)):                            # masks reach the points that were not solved
         best = max(iou(seg.masks[k], inst == g) for g in range(3))
         assert best > 0.7
-    from efem_np.segmentation import _downsample
-    thin, thin_nrm, nearest = _downsample(pts, nrm, 8000, (0.0, 0.0, 1.0))
+    from efem_np.geometry import downsample
+    thin, thin_nrm, nearest = downsample(pts, nrm, 8000, (0.0, 0.0, 1.0))
     assert 0.6 * 8000 < len(thin) <= 8000 and nearest.shape == (len(pts),)
     np.testing.assert_allclose(np.linalg.norm(thin_nrm, axis=1), 1.0, atol=1e-5)
     assert np.linalg.norm(thin[nearest] - pts, axis=1).max() < 0.05

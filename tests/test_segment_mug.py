@@ -2,7 +2,7 @@
 
 The scene is built here, self-contained: three generated mugs (`efem_np.shapes.generate`, seeds
 not used for training) stand on a table plane, and four virtual depth cameras above the table
-corners ray-cast the visible points (Open3D RaycastingScene), with normals from the hit faces
+corners ray-cast the visible points (`efem_np.geometry.depth_view`), with normals from the hit faces
 turned towards the camera. Skips when ``weights/mug.npz`` is not shipped.
 """
 
@@ -20,9 +20,9 @@ SPACING = 0.003
 
 def render_mug_scene(seed=0):
     """Points (N, 3), normals (N, 3) and instance ids (N,) of 3 upright mugs on a 0.6 m table."""
-    import open3d as o3d
     import trimesh
 
+    from efem_np.geometry import depth_view, raycasting_scene
     from efem_np.shapes import generate
 
     rng = np.random.default_rng(seed)
@@ -36,23 +36,14 @@ def render_mug_scene(seed=0):
         meshes.append(m)
     table = trimesh.creation.box((0.6, 0.6, 0.02))
     table.apply_translation([0, 0, -0.01])
-    ray_scene = o3d.t.geometry.RaycastingScene()
-    for mesh in meshes + [table]:
-        ray_scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
-                                o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+    ray_scene, _ = raycasting_scene(meshes + [table])
     points, normals, owner = [], [], []
     for cx, cy in [(0.5, 0.5), (-0.5, 0.5), (0.5, -0.5), (-0.5, -0.5)]:
-        eye = np.array([cx, cy, 0.5])
-        rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-            fov_deg=60, center=[0, 0, 0.03], eye=eye, up=[0, 0, 1], width_px=320, height_px=240)
-        hit = ray_scene.cast_rays(rays)
-        t = hit["t_hit"].numpy().ravel()
-        ok = np.isfinite(t)
-        r = rays.numpy().reshape(-1, 6)[ok]
-        p = r[:, :3] + t[ok, None] * r[:, 3:]
-        n = hit["primitive_normals"].numpy().reshape(-1, 3)[ok]
-        n *= np.where((n * r[:, 3:]).sum(axis=1) > 0, -1.0, 1.0)[:, None]
-        points.append(p), normals.append(n), owner.append(hit["geometry_ids"].numpy().ravel()[ok].astype(int))
+        view = depth_view(ray_scene, (cx, cy, 0.5), (0, 0, 0.03), width=320, height=240, fov_deg=60,
+                          dtype=np.float32)
+        n = view.normals
+        n *= np.where((n * view.rays[:, 3:]).sum(axis=1) > 0, -1.0, 1.0)[:, None]
+        points.append(view.points), normals.append(n), owner.append(view.geometry_ids)
     points, normals, owner = np.concatenate(points), np.concatenate(normals), np.concatenate(owner)
     # Fuse the views on a voxel grid, one point per voxel, as the development scenes do.
     _, keep = np.unique(np.floor(points / SPACING).astype(np.int64), axis=0, return_index=True)

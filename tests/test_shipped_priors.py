@@ -5,9 +5,8 @@ import pytest
 import trimesh
 
 from efem_np import shapes
-from efem_np.meshio import MeshSDF, normalize_mesh
+from efem_np.geometry import MeshSDF, normalize_mesh, render_depth_views
 from efem_np.prior import load_prior, shipped_priors
-from efem_np.train.data import render_depth_views
 
 PRIORS = shipped_priors()
 # Minimum occupancy IoU of one held-out generated shape reconstructed from 4 depth views. Set

@@ -10,7 +10,7 @@ from efem_np.solver.estep import normal_angle, schedule, weights_from_errors
 from efem_np.solver.joint import sample_joint
 from efem_np.solver.mstep import multinomial_rows, sample_independent
 from efem_np.solver.proposals import Pool, Ragged, Scene, init_pool
-from efem_np.solver.reject import pose_one, prepare_codebook, proper_procrustes, sample_surface
+from efem_np.solver.reject import pose_one, prepare_codebook, proper_procrustes
 from efem_np.solver.removal import duplicate_keep, inclusion_keep, surface_overlap_keep
 
 
@@ -271,19 +271,6 @@ def test_proper_procrustes_never_reflects():
     mirrored = a * [1, 1, -1]                    # best orthogonal fit is a reflection
     got = proper_procrustes(mirrored.T @ a)
     assert np.isclose(np.linalg.det(got), 1.0)
-
-
-def test_surface_samples_are_on_the_faces_with_their_normals():
-    import trimesh
-
-    box = trimesh.creation.box((1.0, 2.0, 3.0))
-    pts, nrm = sample_surface(box.vertices, box.faces, 3000, np.random.default_rng(0))
-    on_face = np.isclose(np.abs(pts), [0.5, 1.0, 1.5]).any(axis=1)
-    assert on_face.all()
-    np.testing.assert_allclose(np.abs(nrm).max(axis=1), 1.0)
-    assert np.all((pts * nrm).sum(axis=1) > 0)                       # outward
-    # area weighting: the two 1x2 faces hold 4 of the 22 units of area
-    assert abs(np.mean(np.isclose(np.abs(pts[:, 2]), 1.5)) - 4 / 22) < 0.02
 
 
 def test_pose_from_codebook_recovers_a_similarity(tmp_path):

@@ -34,11 +34,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from efem_np import shapes  # noqa: E402
 from efem_np.codebook import load_codebook  # noqa: E402
-from efem_np.meshio import normalize_mesh  # noqa: E402
+from efem_np.geometry import normalize_mesh, render_depth_views, sample_surface  # noqa: E402
 from efem_np.prior import load_prior  # noqa: E402
 from efem_np.solver.config import load_preset  # noqa: E402
 from efem_np.solver.reject import pose_one, prepare_codebook  # noqa: E402
-from efem_np.train.data import render_depth_views, sample_surface  # noqa: E402
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> float:
@@ -87,7 +86,7 @@ def main(argv=None) -> None:
         views = np.concatenate(render_depth_views(mesh, 4, rng=rng))
         pts = views[rng.integers(0, len(views), prior.n_points)]
         latent = prior.encode(scale * pts @ rot.T + shift)
-        samples = scale * sample_surface(mesh, cfg.n_store, rng) @ rot.T + shift
+        samples = scale * sample_surface(mesh, cfg.n_store, rng, pick="choice")[0] @ rot.T + shift
         center, s_obs = np.asarray(latent.center[0], np.float64), float(latent.scale[0])
         ref = None
         for k in keeps:

@@ -34,9 +34,8 @@ from scipy.spatial.transform import Rotation
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from efem_np import shapes  # noqa: E402
-from efem_np.meshio import MeshSDF, load_mesh_folder, normalize_mesh  # noqa: E402
+from efem_np.geometry import MeshSDF, load_mesh_folder, normalize_mesh, render_depth_views, sample_surface  # noqa: E402
 from efem_np.prior import load_prior  # noqa: E402
-from efem_np.train.data import render_depth_views, sample_surface  # noqa: E402
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "meshes"
 REAL_FOLDERS = {"mug": ("mug",), "chair": ("chair",), "kitchen": ("bottle", "bowl", "can", "mug")}
@@ -61,8 +60,8 @@ def reconstruct(prior, mesh, rng, *, n_views, transform, elevation=None):
         return {"chamfer_pct": float("inf"), "iou": 0.0, "scale": relative_scale}
     back = ((np.asarray(recon.vertices) - shift) @ rot) / scale          # into the object frame
     recon.vertices = back
-    a = sample_surface(recon, 20_000, rng)
-    b = sample_surface(mesh, 20_000, rng)
+    a = sample_surface(recon, 20_000, rng, pick="choice")[0]
+    b = sample_surface(mesh, 20_000, rng, pick="choice")[0]
     chamfer = 0.5 * (cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
     q = rng.uniform(-0.55, 0.55, size=(20_000, 3))
     truth = MeshSDF(mesh).signed_distance(q) <= 0

@@ -22,7 +22,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from efem_np import shapes  # noqa: E402
-from efem_np.meshio import find_meshes  # noqa: E402
+from efem_np.geometry import find_meshes  # noqa: E402
 from efem_np.train.data import build_cache  # noqa: E402
 
 

@@ -49,7 +49,7 @@ def main(argv=None) -> int:
         viz.plot_prior_sheet(args.prior, n=args.n, ncols=args.ncols, seed=args.seed, resolution=args.resolution,
                              n_views=args.views, path=args.out)
     else:
-        from efem_np.meshio import load_mesh_folder
+        from efem_np.geometry import load_mesh_folder
         from efem_np.prior import load_prior
 
         prior = load_prior(args.prior)

@@ -90,7 +90,7 @@ def load_objects(meshes, category: str) -> list:
     Parameters
     ----------
     meshes : str, path-like, or list
-        A folder searched recursively (`efem_np.meshio.find_meshes`): the category's own folder
+        A folder searched recursively (`efem_np.geometry.find_meshes`): the category's own folder
         (``meshes/mug``), or a root with one folder per category (``meshes``), from which the
         category's folder (for ``kitchen``: those of bottles, bowls, cans and mugs) is taken. A list
         holds `trimesh.Trimesh` or ``(name, mesh)`` pairs, all of `category`. Meshes must be in
@@ -101,7 +101,7 @@ def load_objects(meshes, category: str) -> list:
     -------
     list of (name, category, trimesh.Trimesh)
     """
-    from ..meshio import MeshReadError, find_meshes, read_mesh
+    from ..geometry.mesh import MeshReadError, find_meshes, read_mesh
 
     if isinstance(meshes, (str, os.PathLike)):
         root = pathlib.Path(meshes)

@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
+from ..geometry.sampling import sample_surface
+from ..geometry.sdf import raycasting_scene
 from ._names import CHAIR_SETUPS, SETUPS
 
 __all__ = ["SETUPS", "CHAIR_SETUPS", "Layout", "Placement", "layout_scene", "handle_hook"]
@@ -125,21 +127,8 @@ def _cylinder(p0, p1, radius, sections=16) -> trimesh.Trimesh:
 
 
 def _surface_samples(mesh: trimesh.Trimesh, n: int, rng: np.random.Generator) -> np.ndarray:
-    from ..meshio import _sample_surface
-
-    v = np.asarray(mesh.vertices, np.float64)
-    pts, _ = _sample_surface(v, np.asarray(mesh.faces, np.int64), n, rng)
-    return np.concatenate([pts, v[np.unique(mesh.faces)]])
-
-
-def _ray_scene(meshes):
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    for m in meshes:
-        scene.add_triangles(o3d.core.Tensor(np.asarray(m.vertices, np.float32)),
-                            o3d.core.Tensor(np.asarray(m.faces, np.uint32)))
-    return scene
+    pts, _ = sample_surface(mesh, n, rng, pick="choice")
+    return np.concatenate([pts, np.asarray(mesh.vertices, np.float64)[np.unique(mesh.faces)]])
 
 
 def _first_hit(scene, origins: np.ndarray, direction) -> float:
@@ -225,7 +214,7 @@ def _drop(objects, scales, rng, *, support_z=0.0, spread=0.25, candidates=4):
     radius = spread * float(np.mean(sizes)) * math.sqrt(len(objects))
     for mesh, s in zip(objects, scales):
         local = _surface_samples(mesh, _N_CONTACT, rng) * s
-        pile = _ray_scene(placed_meshes) if placed_meshes else None
+        pile = raycasting_scene(placed_meshes)[0] if placed_meshes else None
         top = max([support_z] + [float(q[:, 2].max()) for q in placed_samples])
         best = None
         for _ in range(candidates):
@@ -241,7 +230,7 @@ def _drop(objects, scales, rng, *, support_z=0.0, spread=0.25, candidates=4):
                 # down from the falling object onto the pile, and up from the pile onto the object: the
                 # two directions together catch a corner of either poking between the other's samples
                 drop = min(drop, _first_hit(pile, pts, (0.0, 0.0, -1.0)),
-                           _first_hit(_ray_scene([world]), np.concatenate(placed_samples), (0.0, 0.0, 1.0)))
+                           _first_hit(raycasting_scene([world])[0], np.concatenate(placed_samples), (0.0, 0.0, 1.0)))
             drop = max(drop - _DROP_GAP, 0.0)
             height = float(pts[:, 2].mean()) - drop
             if best is None or height < best[0]:

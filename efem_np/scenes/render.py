@@ -1,8 +1,8 @@
-"""Virtual depth cameras: ray-cast views, depth noise, fusion, voxel downsampling and normals.
+"""Scene rendering: camera rigs, depth noise, fusion, voxel downsampling and normals.
 
 This mirrors the paper's real rig (four depth cameras at the corners of a table, the views fused
-into one cloud) with Open3D's `RaycastingScene`. Each pixel's ray records which mesh it hit first,
-and that is the point's ground truth: an object's instance index, or background.
+into one cloud) with the depth camera of `efem_np.geometry.camera`. Each pixel's ray records which
+mesh it hit first, and that is the point's ground truth: an object's instance index, or background.
 """
 
 from __future__ import annotations
@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 
 from .._validate import as_rng, check_scalar
+from ..geometry.camera import depth_view
+from ..geometry.sdf import raycasting_scene
 
 __all__ = ["camera_rig", "room_rig", "scan_holes", "cast_views", "voxel_fuse", "oriented_normals", "render_scene"]
 
@@ -110,17 +112,6 @@ def scan_holes(points, rng, *, n=(4, 10), radius=(0.1, 0.35)):
     return keep
 
 
-def _scene_with_ids(meshes):
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    ids = []
-    for m in meshes:
-        ids.append(scene.add_triangles(o3d.core.Tensor(np.asarray(m.vertices, np.float32)),
-                                       o3d.core.Tensor(np.asarray(m.faces, np.uint32))))
-    return scene, np.asarray(ids, np.int64)
-
-
 def cast_views(meshes, labels, eyes, targets, *, width: int = 640, height: int = 480, fov_deg: float = 70.0,
                noise: float = 0.0, rng=None):
     """Ray-cast one depth image per camera and turn every hit into a labelled 3D point.
@@ -148,33 +139,25 @@ def cast_views(meshes, labels, eyes, targets, *, width: int = 640, height: int =
     camera : (M,) int64
         Which camera saw each point.
     """
-    import open3d as o3d
-
     rng = as_rng(rng)
     noise = check_scalar(noise, "noise", low=0)
     labels = np.asarray(labels, np.int64)
-    scene, ids = _scene_with_ids(meshes)
+    scene, ids = raycasting_scene(meshes)
     lut = np.full(int(ids.max()) + 2 if len(ids) else 1, -1, np.int64)
     lut[ids] = labels
     pts_all, lab_all, cam_all = [], [], []
     for v, (eye, target) in enumerate(zip(np.asarray(eyes, np.float64), np.asarray(targets, np.float64))):
         forward = (target - eye) / np.linalg.norm(target - eye)
-        up = [0.0, 0.0, 1.0] if abs(forward[2]) < 0.999 else [1.0, 0.0, 0.0]
-        rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-            fov_deg=float(fov_deg), center=[float(x) for x in target], eye=[float(x) for x in eye], up=up,
-            width_px=int(width), height_px=int(height)).numpy().reshape(-1, 6)
-        res = scene.cast_rays(o3d.core.Tensor(rays))
-        t = res["t_hit"].numpy()
-        gid = res["geometry_ids"].numpy().astype(np.int64)
-        hit = np.isfinite(t)
-        d = rays[hit, 3:].astype(np.float64)
-        p = rays[hit, :3].astype(np.float64) + t[hit, None] * d
+        up = (0.0, 0.0, 1.0) if abs(forward[2]) < 0.999 else (1.0, 0.0, 0.0)
+        view = depth_view(scene, eye, target, width=width, height=height, fov_deg=fov_deg, up=up)
+        d = view.rays[:, 3:].astype(np.float64)
+        p = view.points
         if noise:
             # depth noise is along the optical axis; moving along the ray by eps / cos keeps the pixel
             u = d / np.linalg.norm(d, axis=1, keepdims=True)
             p += (rng.normal(0.0, noise, size=len(p)) / np.maximum(u @ forward, 0.2))[:, None] * u
         pts_all.append(p)
-        lab_all.append(lut[gid[hit]])
+        lab_all.append(lut[view.geometry_ids])
         cam_all.append(np.full(len(p), v, np.int64))
     return np.concatenate(pts_all), np.concatenate(lab_all), np.concatenate(cam_all)
 

@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..geometry.neighbors import RadiusIndex
+
 __all__ = ["Ragged", "Scene", "Pool", "init_pool"]
 
 
@@ -136,16 +138,10 @@ class Scene:
         x = np.asarray(x, dtype=np.float64)
         return (x - np.outer(x @ self.up, self.up)).astype(np.float32)
 
-    def _index(self, radius: float, cylinder: bool):
-        import open3d as o3d
-
+    def _index(self, radius: float, cylinder: bool) -> RadiusIndex:
         key = (float(radius), bool(cylinder))
         if key not in self._indices:
-            data = self.flat(self.points) if cylinder else self.points
-            nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(data)))
-            if not nns.fixed_radius_index(float(radius)):
-                raise RuntimeError("Open3D could not build its fixed-radius index")
-            self._indices[key] = nns
+            self._indices[key] = RadiusIndex(self.flat(self.points) if cylinder else self.points, radius)
         return self._indices[key]
 
     def radius_search(self, centers, radius: float, *, cylinder: bool = False, exclude=None, radii=None) -> Ragged:
@@ -163,15 +159,12 @@ class Scene:
             A smaller radius per centre (at most `radius`): row k keeps the points closer than
             ``radii[k]``. The search itself runs at `radius`, whose index is cached.
         """
-        import open3d as o3d
-
         centers = np.asarray(centers, dtype=np.float32).reshape(-1, 3)
         k = len(centers)
         if k == 0 or len(self) == 0:
             return Ragged(np.zeros(k + 1, np.int64), np.zeros(0, np.int64))
         query = self.flat(centers) if cylinder else np.ascontiguousarray(centers)
-        idx, _, splits = self._index(radius, cylinder).fixed_radius_search(o3d.core.Tensor(query), float(radius))
-        idx, splits = idx.numpy().astype(np.int64), splits.numpy().astype(np.int64)
+        idx, splits = self._index(radius, cylinder).search(query)
         owner = np.repeat(np.arange(k, dtype=np.int64), np.diff(splits))
         if exclude is not None:
             keep = ~exclude[idx]

@@ -37,33 +37,14 @@ from __future__ import annotations
 import numpy as np
 
 from ..codebook import pca_basis
+from ..geometry.neighbors import KnnIndex, nearest
+from ..geometry.sampling import sample_surface
 from .config import SolverConfig
 from .proposals import Pool, Scene
 
-__all__ = ["sample_surface", "proper_procrustes", "retrieve", "reject_pool"]
+__all__ = ["proper_procrustes", "retrieve", "reject_pool"]
 
 _AXES = {"x": 0, "y": 1, "z": 2}
-
-
-def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator):
-    """`n` area-weighted samples on a triangle mesh, with their unit face normals.
-
-    Returns
-    -------
-    points : (n, 3) float64, normals : (n, 3) float64
-    """
-    tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    area = np.linalg.norm(cross, axis=1)
-    cum = np.cumsum(area)
-    face = np.minimum(np.searchsorted(cum, rng.random(n) * cum[-1], side="right"), len(faces) - 1)
-    u, v = rng.random(n), rng.random(n)
-    flip = u + v > 1
-    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
-    t = tri[face]
-    points = t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
-    normals = cross[face] / np.maximum(area[face], 1e-300)[:, None]
-    return points, normals
 
 
 def proper_procrustes(w: np.ndarray) -> np.ndarray:
@@ -74,16 +55,6 @@ def proper_procrustes(w: np.ndarray) -> np.ndarray:
     u, _, vt = np.linalg.svd(np.asarray(w, dtype=np.float64))
     d = np.sign(np.linalg.det(u @ vt)) or 1.0
     return u @ np.diag([1.0, 1.0, d]) @ vt
-
-
-def _nearest(data: np.ndarray, queries: np.ndarray):
-    """(index, distance) of each query's nearest data point (Open3D KD-tree; distances not squared)."""
-    import open3d as o3d
-
-    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(data, dtype=np.float32)))
-    nns.knn_index()
-    idx, d2 = nns.knn_search(o3d.core.Tensor(np.ascontiguousarray(queries, dtype=np.float32)), 1)
-    return idx.numpy()[:, 0].astype(np.int64), np.sqrt(d2.numpy()[:, 0].astype(np.float64))
 
 
 def _knn(table: np.ndarray, query: np.ndarray, k: int) -> np.ndarray:
@@ -130,15 +101,7 @@ def pose_one(samples: np.ndarray, center: np.ndarray, z_so3, z_inv, s_obs: float
     pred = samples - center
     pred_centroid = pred.mean(axis=0)
     pred_c = pred - pred_centroid
-    import open3d as o3d
-
-    pred_nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(pred_c.astype(np.float32)))
-    pred_nns.knn_index()
-
-    def nearest_pred(q):
-        idx, d2 = pred_nns.knn_search(o3d.core.Tensor(np.ascontiguousarray(q, dtype=np.float32)), 1)
-        return idx.numpy()[:, 0], np.sqrt(d2.numpy()[:, 0].astype(np.float64))
-
+    nearest_pred = KnnIndex(pred_c).nearest
     best = None
     z = np.asarray(z_so3, dtype=np.float64)
     for j in retrieve(z, z_inv, codebook, cfg.retrieval_k):
@@ -154,7 +117,7 @@ def pose_one(samples: np.ndarray, center: np.ndarray, z_so3, z_inv, s_obs: float
             src = src @ step.T
             rot = step @ rot
         _, d_src = nearest_pred(src)
-        _, d_pred = _nearest(src, pred_c)
+        _, d_pred = nearest(src, pred_c)
         th = cfg.retrieval_inlier_th * s_obs / s_db                     # canonical → world
         if balanced_score:
             score = 0.5 * (np.count_nonzero(d_src < th) / len(src) + np.count_nonzero(d_pred < th) / len(pred_c))
@@ -199,7 +162,7 @@ def reject_pool(scene: Scene, prior, codebook: dict, pool: Pool, cfg: SolverConf
         extra["mesh"].append(mesh)
         if len(mesh.faces) == 0 or not np.isfinite(mesh.vertices).all():
             continue
-        samples, face_normals = sample_surface(mesh.vertices, mesh.faces, cfg.n_store, rng)
+        samples, face_normals = sample_surface(mesh, cfg.n_store, rng)
         center = np.asarray(one.center[0], dtype=np.float64)
         s_obs = float(one.scale[0])
         rot, translation, factor, s_db, db_score, j_best = pose_one(samples, center, one.z_so3[0], one.z_inv[0], s_obs,
@@ -210,7 +173,7 @@ def reject_pool(scene: Scene, prior, codebook: dict, pool: Pool, cfg: SolverConf
         extra["bbox_extents"][i] = canon.max(axis=0) - canon.min(axis=0)
         nbr = pool.support.row(i)
         if len(nbr):
-            idx, dist = _nearest(scene.points[nbr], samples)
+            idx, dist = nearest(scene.points[nbr], samples)
             cos = np.einsum("ij,ij->i", face_normals, scene.normals[nbr][idx])
             angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
             dist_can = dist * s_db / s_obs

@@ -109,7 +109,7 @@ def complete_masks(scene: Scene, support: SceneSupport, candidates: list, config
     blocked : (N,) bool
         Points no mask may grow onto (earlier episodes' instances).
     """
-    from .reject import _nearest
+    from ..geometry.neighbors import BallIndex, nearest
 
     if not candidates:
         return
@@ -125,17 +125,13 @@ def complete_masks(scene: Scene, support: SceneSupport, candidates: list, config
         if not band > 0 or not len(c["mask"]) or not len(vertices):
             continue
         if tree is None:
-            import open3d as o3d
-
-            tree = o3d.geometry.KDTreeFlann(o3d.geometry.PointCloud(
-                o3d.utility.Vector3dVector(scene.points.astype(np.float64))))
+            tree = BallIndex(scene.points)
         centre = vertices.mean(axis=0)
         reach = float(np.sqrt(((vertices - centre) ** 2).sum(axis=1)).max()) + band
-        _, near, _ = tree.search_radius_vector_3d(centre, reach)
-        near = np.asarray(near, np.int64)
+        near = tree.query(centre, reach)
         near = near[~taken[near] & ((original[near] == -1) | (original[near] == j))]
         if len(near):
-            _, dist = _nearest(vertices, scene.points[near])
+            _, dist = nearest(vertices, scene.points[near])
             near = near[dist < band]
         region = np.union1d(near, c["mask"])
         labels = _components(scene.points[region], support.link)

@@ -5,8 +5,9 @@ samples and near-surface samples with their SDF, and 12 partial point clouds fro
 Their generator is not public (reference §8.3), so this module makes the equivalent from any mesh:
 
 - `sample_sdf`: ``uniform`` (M, 4) and ``near`` (M, 4) = xyz + signed distance (negative inside),
-  and ``surface`` (S, 3), in the canonical frame (`efem_np.meshio.normalize_mesh`);
-- `render_depth_views`: partial point clouds seen by virtual depth cameras around the object;
+  and ``surface`` (S, 3), in the canonical frame (`efem_np.geometry.normalize_mesh`);
+- the partial point clouds seen by virtual depth cameras around the object
+  (`efem_np.geometry.render_depth_views`);
 - `build_cache` / `ShapeCache`: one compressed ``.npz`` per shape plus ``manifest.json``,
   resumable, deterministic, parallel over shapes.
 
@@ -24,7 +25,6 @@ import concurrent.futures
 from concurrent.futures.process import BrokenProcessPool
 import hashlib
 import json
-import math
 import multiprocessing
 import os
 import pathlib
@@ -36,15 +36,15 @@ from typing import Iterable
 import numpy as np
 import trimesh
 
-from .._validate import as_rng, check_scalar
+from .._parallel import default_threads
+from .._validate import as_rng, check_range, check_scalar
+from ..geometry.camera import DEFAULT_ELEVATION_RANGE, render_depth_views
+from ..geometry.mesh import MeshReadError, check_mesh, clean_mesh, normalize_mesh, read_mesh, up_axis_rotation
+from ..geometry.sampling import sample_surface
+from ..geometry.sdf import MeshSDF, as_mesh_sdf, check_sign_method
 from ..io import atomic_write
-from ..meshio import (MeshReadError, MeshSDF, _sample_surface, _threads, check_mesh, check_sign_method, clean_mesh,
-                      normalize_mesh, read_mesh, up_axis_rotation)
 
-__all__ = [
-    "sample_sdf", "sample_surface", "camera_positions", "render_depth_views", "build_cache", "ShapeCache",
-    "cache_settings", "shape_rng", "CACHE_FORMAT", "DEFAULT_BOX",
-]
+__all__ = ["sample_sdf", "build_cache", "ShapeCache", "cache_settings", "shape_rng", "CACHE_FORMAT", "DEFAULT_BOX"]
 
 CACHE_FORMAT = 1
 DEFAULT_BOX = 0.55  # half side of the sampling box: the authors' mesh extraction box [-0.55, 0.55]^3
@@ -53,15 +53,6 @@ _ARRAY_KEYS = ("uniform", "near", "surface", "views", "view_offsets", "view_eyes
 
 # ---------------------------------------------------------------------------------------------
 # Samples
-
-
-def _as_sdf(mesh, threads=None) -> MeshSDF:
-    if isinstance(mesh, MeshSDF):
-        return mesh
-    if not isinstance(mesh, trimesh.Trimesh):
-        raise TypeError(f"The parameter `mesh` must be a trimesh.Trimesh or an efem_np.meshio.MeshSDF; "
-                        f"got {type(mesh).__name__}")
-    return MeshSDF(mesh, threads=threads)
 
 
 def _count(value, name, low=0):
@@ -80,17 +71,6 @@ def _stds(near_std):
     return stds
 
 
-def sample_surface(mesh, n: int, rng) -> np.ndarray:
-    """`n` points uniformly distributed over the surface area, (n, 3) float64.
-
-    Plain area-weighted sampling (what trimesh's `sample_surface` does, but driven by `rng` so it is
-    reproducible); the authors' ``sample_surface_even`` variant returns a variable count (§8.8).
-    """
-    sdf = _as_sdf(mesh)
-    n = _count(n, "n")
-    return _sample_surface(sdf.vertices, sdf.faces, n, as_rng(rng))[0]
-
-
 def sample_sdf(mesh, rng, *, n_uniform: int = 100_000, n_near: int = 100_000, n_surface: int = 20_000,
                near_std=(0.005, 0.02), box: float = DEFAULT_BOX, method: str = "auto",
                threads=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -98,8 +78,8 @@ def sample_sdf(mesh, rng, *, n_uniform: int = 100_000, n_near: int = 100_000, n_
 
     Parameters
     ----------
-    mesh : trimesh.Trimesh or efem_np.meshio.MeshSDF
-        In the canonical frame (`efem_np.meshio.normalize_mesh`: longest side 1, centred); the
+    mesh : trimesh.Trimesh or efem_np.geometry.MeshSDF
+        In the canonical frame (`efem_np.geometry.normalize_mesh`: longest side 1, centred); the
         samples are in the mesh's own frame, which is not changed here.
     rng : np.random.Generator or int
     n_uniform : int
@@ -120,7 +100,7 @@ def sample_sdf(mesh, rng, *, n_uniform: int = 100_000, n_near: int = 100_000, n_
     box : float
         Half side of the uniform box; the default is the authors' extraction box (0.55).
     method : {"auto", "parity", "winding", "vote"}
-        Sign method (`efem_np.meshio.robust_signed_distance`).
+        Sign method (`efem_np.geometry.robust_signed_distance`).
     threads : int, optional
 
     Returns
@@ -130,7 +110,7 @@ def sample_sdf(mesh, rng, *, n_uniform: int = 100_000, n_near: int = 100_000, n_
     near : (n_near, 4) float32
     surface : (n_surface, 3) float32
     """
-    sdf = _as_sdf(mesh, threads)
+    sdf = as_mesh_sdf(mesh, threads)
     rng = as_rng(rng)
     n_uniform = _count(n_uniform, "n_uniform")
     n_near = _count(n_near, "n_near")
@@ -140,127 +120,16 @@ def sample_sdf(mesh, rng, *, n_uniform: int = 100_000, n_near: int = 100_000, n_
     check_sign_method(method)
 
     uni = rng.uniform(-box, box, size=(n_uniform, 3))
-    near = _sample_surface(sdf.vertices, sdf.faces, n_near, rng)[0]
+    near = sample_surface(sdf, n_near, rng, pick="choice")[0]
     # an even split, assigned in blocks and then shuffled so any prefix is a fair mix
     which = rng.permutation(np.arange(n_near) * len(stds) // max(n_near, 1))
     near = near + rng.normal(size=(n_near, 3)) * np.asarray(stds)[which][:, None]
-    surface = _sample_surface(sdf.vertices, sdf.faces, n_surface, rng)[0]
+    surface = sample_surface(sdf, n_surface, rng, pick="choice")[0]
     # one signed-distance call for both sets: the sign structures are built once
     values = sdf.signed_distance(np.concatenate([uni, near]), method=method)
     uniform = np.concatenate([uni, values[:n_uniform, None]], axis=1).astype(np.float32)
     near_out = np.concatenate([near, values[n_uniform:, None]], axis=1).astype(np.float32)
     return uniform, near_out, surface.astype(np.float32)
-
-
-# ---------------------------------------------------------------------------------------------
-# Depth views
-
-DEFAULT_ELEVATION_RANGE = (-30.0, 75.0)
-
-
-def camera_positions(n_views: int = 12, *, distance_range=(1.6, 2.4), elevation_range=DEFAULT_ELEVATION_RANGE,
-                     rng=None) -> np.ndarray:
-    """Eye positions of `n_views` cameras around the origin, (n_views, 3) float64.
-
-    The placement, since the authors' cameras are unknown (reference §8.3): elevations stratified
-    uniformly in sin(elevation) over `elevation_range` (so the views are spread evenly over that
-    band of the sphere, one per stratum, jittered within it), azimuths on a golden-angle spiral
-    with a random start, distances uniform in `distance_range`. With the default band,
-    -30 to 75 degrees, about two thirds of the views look down on the object (7-8 of 12), as a
-    robot or a person sees objects on a table, and a third look from below the horizon (4-5 of 12),
-    as in piles, on shelves or held up; the last 15 degrees around the top are left out, where the
-    up vector degenerates (views from 60-75 degrees still show the inside of a mug or a bowl).
-    The object frame is Z up.
-
-    Parameters
-    ----------
-    n_views : int
-    distance_range : (float, float)
-        Distance from the origin, in canonical units (object longest side 1).
-    elevation_range : (float, float)
-        Degrees above the horizontal plane, within [-90, 90].
-    rng : np.random.Generator or int, optional
-    """
-    n_views = _count(n_views, "n_views", low=1)
-    d_lo, d_hi = _range(distance_range, "distance_range", low=0)
-    e_lo, e_hi = _range(elevation_range, "elevation_range", low=-90, high=90)
-    rng = as_rng(rng)
-    s_lo, s_hi = math.sin(math.radians(e_lo)), math.sin(math.radians(e_hi))
-    z = s_lo + (np.arange(n_views) + rng.random(n_views)) / n_views * (s_hi - s_lo)
-    golden = math.pi * (3 - math.sqrt(5))
-    az = rng.random() * 2 * math.pi + golden * np.arange(n_views)
-    dist = rng.uniform(d_lo, d_hi, n_views)
-    horiz = np.sqrt(np.clip(1 - z * z, 0, None))
-    return np.stack([horiz * np.cos(az), horiz * np.sin(az), z], axis=1) * dist[:, None]
-
-
-def _range(value, name, low=None, high=None):
-    try:
-        lo, hi = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise TypeError(f"The parameter `{name}` must be a (low, high) pair of numbers; got {value!r}") from None
-    ok = np.isfinite([lo, hi]).all() and lo <= hi and (low is None or lo > low) and (high is None or hi <= high)
-    if not ok:
-        bounds = ((f" with low > {low}" if low is not None else "")
-                  + (f" and high <= {high}" if high is not None else ""))
-        raise ValueError(f"The parameter `{name}` must be a (low, high) pair, low <= high{bounds}; got {value!r}")
-    return lo, hi
-
-
-def render_depth_views(mesh, n_views: int = 12, *, width: int = 160, height: int = 120, fov_deg: float = 60.0,
-                       distance_range=(1.6, 2.4), elevation_range=DEFAULT_ELEVATION_RANGE, rng=None,
-                       return_eyes: bool = False):
-    """Partial point clouds of a mesh seen by virtual depth cameras looking at the origin.
-
-    Each camera (see `camera_positions`) is a pinhole with a horizontal field of view `fov_deg`
-    and ``width x height`` pixels, looking at the origin with Z up; its depth image is cast with
-    Open3D's `RaycastingScene` and every pixel that hits the surface gives the point
-    ``eye + t_hit * direction`` in the object frame, the analogue of the authors' ``dep_pcl_{v}``
-    files (reference §2.1). With the defaults a unit-box object covers about a third of the image
-    and each view has roughly 1,000-4,000 points (front surfaces only: a depth camera sees the
-    first hit).
-
-    Parameters
-    ----------
-    mesh : trimesh.Trimesh or efem_np.meshio.MeshSDF
-        In the canonical frame.
-    n_views : int
-    width, height : int
-        Image size in pixels.
-    fov_deg : float
-        Horizontal field of view, degrees.
-    distance_range, elevation_range : (float, float)
-        See `camera_positions`.
-    rng : np.random.Generator or int, optional
-    return_eyes : bool
-        Also return the (n_views, 3) camera positions.
-
-    Returns
-    -------
-    views : list of (n_i, 3) float32
-    eyes : (n_views, 3) float64, only with `return_eyes`
-    """
-    import open3d as o3d
-
-    sdf = _as_sdf(mesh)
-    width = _count(width, "width", low=1)
-    height = _count(height, "height", low=1)
-    fov_deg = check_scalar(fov_deg, "fov_deg", low=0, high=180, low_inclusive=False, high_inclusive=False)
-    eyes = camera_positions(n_views, distance_range=distance_range, elevation_range=elevation_range, rng=rng)
-    views = []
-    for eye in eyes:
-        # the up vector must not be parallel to the viewing direction; elevation_range may reach the poles
-        horiz = math.hypot(eye[0], eye[1])
-        up = [0.0, 0.0, 1.0] if horiz > 1e-6 * np.linalg.norm(eye) else [1.0, 0.0, 0.0]
-        rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-            fov_deg=fov_deg, center=[0.0, 0.0, 0.0], eye=[float(e) for e in eye], up=up,
-            width_px=width, height_px=height).numpy().reshape(-1, 6)
-        t = sdf.cast_rays(rays)["t_hit"]
-        hit = np.isfinite(t)
-        # directions are not unit length; t_hit is in their units, so this is the exact hit point
-        pts = rays[hit, :3].astype(np.float64) + t[hit, None] * rays[hit, 3:].astype(np.float64)
-        views.append(pts.astype(np.float32))
-    return (views, eyes) if return_eyes else views
 
 
 # ---------------------------------------------------------------------------------------------
@@ -288,8 +157,8 @@ def cache_settings(*, n_uniform: int = 80_000, n_near: int = 80_000, n_surface: 
         "n_views": _count(n_views, "n_views", low=1), "width": _count(width, "width", low=1),
         "height": _count(height, "height", low=1),
         "fov_deg": check_scalar(fov_deg, "fov_deg", low=0, high=180, low_inclusive=False, high_inclusive=False),
-        "distance_range": list(_range(distance_range, "distance_range", low=0)),
-        "elevation_range": list(_range(elevation_range, "elevation_range", low=-90, high=90)),
+        "distance_range": list(check_range(distance_range, "distance_range", low=0)),
+        "elevation_range": list(check_range(elevation_range, "elevation_range", low=-90, high=90)),
         "normalize": bool(normalize), "up_axis_in": str(up_axis_in).lower(), "check": bool(check),
         "method": method,
     }
@@ -421,7 +290,7 @@ def build_cache(meshes: Iterable, out_dir, *, seed: int = 0, n_uniform: int = 80
     - ``normalize_transform`` (4, 4) float64: source mesh frame -> the canonical frame of the data;
     - ``meta``: a JSON string (name, source, seed, settings, sign method, `check_mesh` results).
 
-    Everything is in the canonical frame (`efem_np.meshio.normalize_mesh`) unless `normalize` is
+    Everything is in the canonical frame (`efem_np.geometry.normalize_mesh`) unless `normalize` is
     false. ``manifest.json`` lists the settings, the built shapes and the skipped ones with reasons.
 
     Resumable: a shape whose file exists with the same settings and the same source (content hash
@@ -441,7 +310,7 @@ def build_cache(meshes: Iterable, out_dir, *, seed: int = 0, n_uniform: int = 80
     ----------
     meshes : iterable of (name, mesh)
         `mesh` is a `trimesh.Trimesh` or the path of a mesh file (read in the worker, so a folder
-        from `efem_np.meshio.find_meshes` streams without holding all meshes in memory). Names
+        from `efem_np.geometry.find_meshes` streams without holding all meshes in memory). Names
         must be unique; they may contain "/" (``"03797390/1a2b..."``).
     out_dir : str or path-like
         Created if needed.
@@ -450,7 +319,7 @@ def build_cache(meshes: Iterable, out_dir, *, seed: int = 0, n_uniform: int = 80
     n_uniform, n_near, n_surface, near_std, box
         See `sample_sdf`.
     n_views, width, height, fov_deg, distance_range, elevation_range
-        See `render_depth_views`.
+        See `efem_np.geometry.render_depth_views`.
     normalize : bool
         Bring each mesh into the canonical frame first (`normalize_mesh`); turn off only for meshes
         already in it.
@@ -459,7 +328,7 @@ def build_cache(meshes: Iterable, out_dir, *, seed: int = 0, n_uniform: int = 80
     check : bool
         Skip meshes `check_mesh` calls unusable (no inside, flat, ambiguous sign), with the reason.
     method : {"auto", "parity", "winding", "vote"}
-        Sign method, see `efem_np.meshio.robust_signed_distance`.
+        Sign method, see `efem_np.geometry.robust_signed_distance`.
     workers : int
         Processes; > 1 uses a process pool (spawned, so Open3D is never forked), each worker
         with its share of the cores for the winding number.
@@ -512,7 +381,7 @@ def build_cache(meshes: Iterable, out_dir, *, seed: int = 0, n_uniform: int = 80
     stats = {"built": 0, "cached": 0}
     t_start = time.perf_counter()
     seen: set = set()
-    threads_each = max(1, _threads(None) // workers)
+    threads_each = max(1, default_threads() // workers)
 
     def tasks():
         for item in meshes:
