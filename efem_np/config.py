@@ -4,7 +4,7 @@
 VN-DGCNN encoder and the ``inner`` SDF decoder. It is stored verbatim in the JSON header of every
 weight file, so a weight file alone is enough to rebuild its network (NumPy or torch).
 
-The authors' three configurations (reference §1.1) are available as `NetworkConfig.efem_mug()`,
+The authors' three configurations (docs/method.md §1.1) are available as `NetworkConfig.efem_mug()`,
 `NetworkConfig.efem_chair()` and `NetworkConfig.efem_kitchen()`; smaller CPU-trainable networks are
 the same code path with other numbers.
 """
@@ -170,7 +170,7 @@ class NetworkConfig:
     def replace(self, **changes) -> "NetworkConfig":
         return dataclasses.replace(self, **changes)
 
-    # -- the authors' configurations (reference §1.1), from the family registry --------------------
+    # -- the authors' configurations (docs/method.md §1.1), from the family registry --------------------
     @classmethod
     def efem_mug(cls) -> "NetworkConfig":
         """The authors' mug prior (`mugs.yaml`): no attention, N_O = 512."""

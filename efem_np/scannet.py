@@ -10,7 +10,7 @@ A ScanNet v2 scene as distributed is a folder ``scans/sceneXXXX_XX/`` holding
 
 and the label table ``scannetv2-labels.combined.tsv`` (distributed at the top of the dataset) maps
 each free-text label to its NYU40 class. The benchmark, and the EFEM authors' evaluation of chairs
-(reference §4), count an object as a chair when its label's NYU40 id is 5.
+(docs/method.md §4), count an object as a chair when its label's NYU40 id is 5.
 
 `read_scannet_scene` turns such a folder into a scene of this package's contract (instance per
 vertex, semantic 1..C for the requested categories), so `efem_np.evaluation` scores it like any

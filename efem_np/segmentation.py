@@ -434,7 +434,7 @@ DEFAULT_MAX_POINTS = 200_000
 def segment(points, normals=None, *, priors=(DEFAULT_FAMILY,), preset=None, seed=0, progress: bool = False,
             up_axis: str = "z", max_points: int | None = DEFAULT_MAX_POINTS, callback=None,
             units: str = "m") -> Segmentation:
-    """Find every instance of the prior categories in a scene (EFEM, reference §3).
+    """Find every instance of the prior categories in a scene (EFEM, docs/method.md §3).
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""ScanNet-style AP (reference §4) against cases computed by hand."""
+"""ScanNet-style AP (docs/method.md §4) against cases computed by hand."""
 
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ def _mask(start, stop):
     return m
 
 
-def test_thresholds_are_the_nine_of_the_reference():
+def test_thresholds_are_the_authors_nine():
     np.testing.assert_allclose(IOU_THRESHOLDS, [0.5, 0.55, 0.6, 0.65, 0.7, 0.75, 0.8, 0.85, 0.9])
 
 

@@ -312,7 +312,7 @@ def test_pose_from_codebook_recovers_a_similarity(tmp_path):
 
 # -- presets -------------------------------------------------------------------------------------------
 
-def test_every_shipped_preset_loads_and_mirrors_the_reference():
+def test_every_shipped_preset_loads_and_mirrors_the_authors():
     assert {"mug", "mug_synthetic", "kitchen", "chair", "chair_synthetic", "chair_scannet"} <= set(preset_names())
     mug = load_preset("mug")
     assert mug.init_count == (400,) and mug.init_radius == 0.07 and mug.sdf_th == (0.1, 0.07)

@@ -1,4 +1,4 @@
-"""ScanNet-style instance segmentation AP, as the EFEM authors compute it (reference §4).
+"""ScanNet-style instance segmentation AP, as the EFEM authors compute it (docs/method.md §4).
 
 - IoU thresholds 0.50, 0.55, ..., 0.90; **AP** is their mean, **AP50** and **AP25** are the APs at
   0.5 and 0.25.

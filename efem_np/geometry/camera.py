@@ -7,7 +7,7 @@ around a single object that make its partial views.
   such views into scene clouds; `render_depth_views` below makes an object's views.
 - `camera_positions` and `render_depth_views`: cameras spread over a band of the sphere around an
   object in its canonical frame, and the partial point clouds they see, the analogue of the
-  authors' ``dep_pcl_{v}`` files (reference §2.1): the training inputs, and the views of a shape
+  authors' ``dep_pcl_{v}`` files (docs/method.md §2.1): the training inputs, and the views of a shape
   that the pictures and the tests reconstruct from.
 
 Open3D is imported on first use.
@@ -89,7 +89,7 @@ def camera_positions(n_views: int = 12, *, distance_range=(1.6, 2.4), elevation_
                      rng=None) -> np.ndarray:
     """Eye positions of `n_views` cameras around the origin, (n_views, 3) float64.
 
-    The placement, since the authors' cameras are unknown (reference §8.3): elevations stratified
+    The placement, since the authors' cameras are unknown (docs/method.md §6.4): elevations stratified
     uniformly in sin(elevation) over `elevation_range` (so the views are spread evenly over that
     band of the sphere, one per stratum, jittered within it), azimuths on a golden-angle spiral
     with a random start, distances uniform in `distance_range`. With the default band,
@@ -130,7 +130,7 @@ def render_depth_views(mesh, n_views: int = 12, *, width: int = 160, height: int
     and ``width x height`` pixels, looking at the origin with Z up; its depth image is cast with
     Open3D's `RaycastingScene` and every pixel that hits the surface gives the point
     ``eye + t_hit * direction`` in the object frame, the analogue of the authors' ``dep_pcl_{v}``
-    files (reference §2.1). With the defaults a unit-box object covers about a third of the image
+    files (docs/method.md §2.1). With the defaults a unit-box object covers about a third of the image
     and each view has roughly 1,000-4,000 points (front surfaces only: a depth camera sees the
     first hit).
 

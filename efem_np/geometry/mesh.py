@@ -1,7 +1,7 @@
 """Meshes in: reading mesh files and folders, cleaning them, the canonical frame of our priors,
 and a verdict on whether a mesh has a well-defined inside.
 
-The shape priors are trained on signed-distance samples of meshes (reference §2.1), and real mesh
+The shape priors are trained on signed-distance samples of meshes (docs/method.md §2.1), and real mesh
 collections are rarely clean. This module turns any of them into
 
 - a `trimesh.Trimesh` (`read_mesh`, `find_meshes`, `load_mesh_folder`), cleaned of duplicate and
@@ -200,7 +200,7 @@ def normalize_mesh(mesh: trimesh.Trimesh, *, up_axis_in: str = "z") -> tuple[tri
     Z up (rotated from `up_axis_in`), the bounding-box centre at the origin, and the longest
     bounding-box side scaled to 1, so the shape fits [-0.5, 0.5]^3 with one side touching both
     faces. This is ONet's unit-box convention, which the authors' data is assumed to follow
-    (reference §2.1, §8.3): their mesh extraction box [-0.55, 0.55]^3 and their canonical SDF
+    (docs/method.md §2.1, §6.4): their mesh extraction box [-0.55, 0.55]^3 and their canonical SDF
     thresholds (0.04 etc.) are in these units. The bounding box is used rather than the centroid or
     a bounding sphere because it is the same for a shape and for any partial sampling of its full
     surface, and does not depend on tessellation.

@@ -4,7 +4,7 @@ One draw for the whole package: ``n`` uniforms pick each sample's triangle (with
 proportional to its area), then ``n`` and ``n`` more give its barycentric coordinates, folded onto
 the triangle. Nothing but the given generator is consumed, so a seed fixes the samples, and the
 count is fixed, as the encoder's inputs and the training caches need (the authors'
-``sample_surface_even`` returns a variable count, reference §8.8). trimesh's `sample_surface`
+``sample_surface_even`` returns a variable count, docs/method.md §6.4). trimesh's `sample_surface`
 draws the coordinates interleaved, so the same seed gives other samples there.
 """
 

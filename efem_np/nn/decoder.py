@@ -1,6 +1,6 @@
 """The ``inner`` SDF decoder and its analytic gradient with respect to the query point.
 
-For a query x and latent Θ = (z_so3, z_inv, s, t) (reference §1.4):
+For a query x and latent Θ = (z_so3, z_inv, s, t) (docs/method.md §1.4):
 
     q = (x − t) / s
     input = [⟨z_so3_c, q⟩ for c in 1..C,  ‖q‖,  z_inv]        (2C + 1 values)

@@ -1,6 +1,6 @@
 """VN-DGCNN encoder (optionally with VN attention) and the heads that give the latent Θ.
 
-For each layer i (reference §1.3): farthest point sampling at the down-sampling layers, a kNN graph
+For each layer i (docs/method.md §1.3): farthest point sampling at the down-sampling layers, a kNN graph
 in the current feature space, an edge convolution (VN linear + leaky ReLU on [f_j − f_i, f_i], or
 [x̂_i × x_j, x_j − x_i, x_i] in the first layer) pooled by the mean or by VN attention, and a global
 residual convolution with the mean feature. The heads turn the pooled feature into
@@ -220,7 +220,7 @@ class Encoder:
         return kernel(*args, nbr, self._slope)
 
     def _attention(self, i, src_xyz, dst_xyz, src_f, dst_f, nbr):
-        """VN attention over the neighbours (reference §1.3 step 3, chairs)."""
+        """VN attention over the neighbours (docs/method.md §1.3 (VN attention), chairs)."""
         cfg, p, slope = self.config, self._p, self._slope
         keys = channel_equi_normalize(self._edge_conv(i, "K", src_xyz, dst_xyz, src_f, dst_f, nbr, mean=False))
         values = self._edge_conv(i, "V", src_xyz, dst_xyz, src_f, dst_f, nbr, mean=False)

@@ -1,6 +1,6 @@
 """Names and shapes of every parameter of a shape-prior network.
 
-The names are the authors' state_dict keys (reference §1.6) with the leading ``network_dict.``
+The names are the authors' state_dict keys (docs/method.md §1.5) with the leading ``network_dict.``
 removed, e.g. ``encoder.V_list.0.lin.weight`` or ``decoder.block3.fc_1.bias``. The NumPy network,
 the torch twin (`efem_np.train.model`), the weight format and the checkpoint converter all use this
 one table, so a state_dict, a weight file and the authors' checkpoint map onto each other key by key.

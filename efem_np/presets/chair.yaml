@@ -1,4 +1,4 @@
-# Real chairs: the authors' real_chairs_{z,so3,pile} configs (reference §5.3).
+# Real chairs: the authors' real_chairs_{z,so3,pile} configs (docs/method.md §3.13).
 # Lengths marked (m) are metres; sdf thresholds are canonical units (fractions of the object size).
 description: "real chair scenes (authors' real_chairs_* configs)"
 phase1_steps: 15

@@ -1,4 +1,4 @@
-# ScanNet chairs: the authors' scannet_chairs_{val,test} configs (reference §5.3).
+# ScanNet chairs: the authors' scannet_chairs_{val,test} configs (docs/method.md §3.13).
 # Lengths marked (m) are metres; sdf thresholds are canonical units (fractions of the object size).
 description: "ScanNet chairs (authors' scannet_chairs_* configs): cylinder crops, 3 episodes, upright only"
 phase1_steps: 15

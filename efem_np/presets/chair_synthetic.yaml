@@ -1,4 +1,4 @@
-# Synthetic chairs: the authors' sapien_chairs_{uniform_z,uniform_so3,novel_pile} configs (reference §5.3).
+# Synthetic chairs: the authors' sapien_chairs_{uniform_z,uniform_so3,novel_pile} configs (docs/method.md §3.13).
 # Lengths marked (m) are metres; sdf thresholds are canonical units (fractions of the object size).
 description: "synthetic chair scenes (authors' sapien_chairs_* configs)"
 phase1_steps: 15

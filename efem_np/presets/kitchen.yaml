@@ -1,4 +1,4 @@
-# Kitchen objects: the authors' sapien_kit4cates_* configs (reference §5.3).
+# Kitchen objects: the authors' sapien_kit4cates_* configs (docs/method.md §3.13).
 # Lengths marked (m) are metres; sdf thresholds are canonical units (fractions of the object size).
 description: "synthetic kitchen scenes: mug, bowl, bottle, can (authors' sapien_kit4cates_* configs)"
 phase1_steps: 15

@@ -1,4 +1,4 @@
-# Real mugs: the authors' demo and real_mugs_{z,so3,pile,tree,others,wild} configs (reference §5.3).
+# Real mugs: the authors' demo and real_mugs_{z,so3,pile,tree,others,wild} configs (docs/method.md §3.13).
 # Lengths marked (m) are metres; sdf thresholds are canonical units (fractions of the object size).
 description: "real mug scenes (authors' real_mugs_* and demo configs)"
 phase1_steps: 15

@@ -1,4 +1,4 @@
-# Synthetic mugs: the authors' sapien_mugs_{uniform_z,uniform_so3,novel_*} configs (reference §5.3).
+# Synthetic mugs: the authors' sapien_mugs_{uniform_z,uniform_so3,novel_*} configs (docs/method.md §3.13).
 # Lengths marked (m) are metres; sdf thresholds are canonical units (fractions of the object size).
 description: "synthetic mug scenes (authors' sapien_mugs_* configs)"
 phase1_steps: 15

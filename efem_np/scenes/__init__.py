@@ -1,4 +1,4 @@
-"""Synthetic table-top scenes with ground truth (the benchmark's setups, reference §5).
+"""Synthetic table-top scenes with ground truth (the benchmark's setups, docs/method.md §5).
 
 >>> from efem_np.scenes import make_scene, make_scenes
 >>> scene = make_scene("mug", "pile", seed=0)                                  # doctest: +SKIP

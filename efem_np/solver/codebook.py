@@ -1,4 +1,4 @@
-"""The pose-retrieval codebook of a prior (reference §2.5): training-set latents and point clouds.
+"""The pose-retrieval codebook of a prior (docs/method.md §2.5): training-set latents and point clouds.
 
 Built once from the training shapes (`efem_np.train.codebook.build_codebook`) and stored in the
 prior's weight file as extra arrays ``codebook.*``; the solver reads it back here.

@@ -2,7 +2,7 @@
 
 Presets live in ``efem_np/presets/<name>.yaml``. Each starts from the authors' inference config
 for its scenes (named below), and the file itself says where it departs from it and why
-(reference §5.3):
+(docs/method.md §3.13):
 
 =================  ============================================================
 ``mug``            real mug scenes (``real_mugs_*``, the demo)
@@ -42,7 +42,7 @@ _PAIRS = ("sdf_k", "sdf_th", "normal_k", "normal_th", "scale_radial", "scale_hei
 
 @dataclass(frozen=True)
 class SolverConfig:
-    """Every number of one prior's EM solve (reference §3 and §5.3).
+    """Every number of one prior's EM solve (docs/method.md §3 and §3.13).
 
     Parameters
     ----------

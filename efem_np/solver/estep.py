@@ -1,6 +1,6 @@
 """E-step: network SDF and normal error on each proposal's neighbourhood, weights W, score S1.
 
-For proposal k with latent Θ_k (reference §3.7):
+For proposal k with latent Θ_k (docs/method.md §3.7):
 
 - neighbourhood: the available scene points within ``error_radius`` of the centre t_k (a ball,
   or a vertical cylinder for ``init_crop='cylinder'``), found by one batched Open3D radius search;

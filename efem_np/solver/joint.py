@@ -1,4 +1,4 @@
-"""Phase 2: the joint M-step over all proposals of all priors (reference §3.5, §7.7).
+"""Phase 2: the joint M-step over all proposals of all priors (docs/method.md §3.6, §6.1).
 
 Every scene point draws ONE owner from the categorical with unnormalised probabilities
 ``[Ω_joint, S_1·W_1(p), …, S_K·W_K(p)]`` (0 = background), where S_k is the proposal's

@@ -1,4 +1,4 @@
-"""M-step: draw each proposal's N_O points and encode them (reference §3.5–3.6).
+"""M-step: draw each proposal's N_O points and encode them (docs/method.md §3.5–3.6).
 
 Phase 1 (isolated proposals): a Bernoulli keeps each point with probability W / (W + Ω), then N_O
 indices are drawn **with replacement** with probabilities proportional to the raw W of the kept

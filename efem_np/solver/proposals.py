@@ -6,7 +6,7 @@ that live on those points (weights W, network SDF, normal angle) are flat arrays
 ``Ragged.index``. A scene of 60k points with 400 proposals of ~5k points each is then ~2M
 entries instead of a dense 400 × 60k matrix.
 
-Initialisation (reference §3.4): anchors are scene points drawn uniformly **with replacement**
+Initialisation (docs/method.md §3.4): anchors are scene points drawn uniformly **with replacement**
 from the available points; W0 is 1 inside a ball (``sphere``) or an infinite vertical cylinder
 (``cylinder``, distance measured perpendicular to the scene's up axis) of radius
 ``init_radius`` around the anchor, 0 elsewhere.
@@ -242,7 +242,7 @@ class Pool:
 
 def init_pool(scene: Scene, available: np.ndarray, count: int, radius: float, crop: str, rng,
               prior_index: int, first_id: int, anchors_from: np.ndarray | None = None, crops=()) -> Pool:
-    """`count` initial proposals (reference §3.4).
+    """`count` initial proposals (docs/method.md §3.4).
 
     Parameters
     ----------

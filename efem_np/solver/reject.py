@@ -1,4 +1,4 @@
-"""Rejection stage: mesh, pose, coverage S2, scale and orientation checks (reference §3.9).
+"""Rejection stage: mesh, pose, coverage S2, scale and orientation checks (docs/method.md §3.11).
 
 For each active proposal, on its latest latent:
 

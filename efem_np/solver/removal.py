@@ -1,4 +1,4 @@
-"""Removal of small, duplicate and included proposals (reference §3.8).
+"""Removal of small, duplicate and included proposals (docs/method.md §3.10).
 
 - **small** ("termination"): fewer than ``min_proposal_size`` inlier points.
 - **duplicates**: with B_k = {points of the neighbourhood with |sdf_k| < sdf_th}, proposals are

@@ -1,4 +1,4 @@
-"""The top-level EFEM loop (reference §3.3).
+"""The top-level EFEM loop (docs/method.md §3.3).
 
 For each episode:
 

@@ -1,4 +1,4 @@
-"""Per-sample construction of training examples (reference §2.2), in NumPy.
+"""Per-sample construction of training examples (docs/method.md §2.2), in NumPy.
 
 One training example for a shape of the cache (`efem_np.train.data.ShapeCache`, one dict of arrays
 per shape, normalised canonical frame: Z up, bounding-box centre 0, longest side 1, SDF negative
@@ -55,7 +55,7 @@ _PAIRS = ("view_range", "object_scale_range", "plane_vertical_scale", "plane_ver
 
 @dataclass(frozen=True)
 class AugmentConfig:
-    """How training examples are drawn (reference §2.2; defaults = the authors' mug values).
+    """How training examples are drawn (docs/method.md §2.2; defaults = the authors' mug values).
 
     Parameters
     ----------
@@ -166,7 +166,7 @@ class AugmentConfig:
 
     @classmethod
     def for_category(cls, category: str, **overrides) -> "AugmentConfig":
-        """The authors' values for a family of `efem_np.families` (reference §2.2)."""
+        """The authors' values for a family of `efem_np.families` (docs/method.md §2.2)."""
         if category not in FAMILIES:
             raise ValueError(f"The parameter `category` must be one of {', '.join(map(repr, FAMILIES))}; "
                              f"got {category!r}")
@@ -310,7 +310,7 @@ def _planes(n_planes, rng, cfg, bottom_z):
 
 def augment_v1(pcl: np.ndarray, rng: np.random.Generator, cfg: AugmentConfig, *, uni_xyz: np.ndarray,
                uni_sdf: np.ndarray, bottom_z: float, others: Sequence[np.ndarray]):
-    """Augmentation v1 of an input cloud (reference §2.2 step 4, the authors' ``__augment_v1``).
+    """Augmentation v1 of an input cloud (docs/method.md §2.2 (augmentation v1), the authors' ``__augment_v1``).
 
     Parameters
     ----------

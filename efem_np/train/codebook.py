@@ -1,4 +1,4 @@
-"""Building the pose-retrieval codebook of a prior from its training shapes (reference §2.5).
+"""Building the pose-retrieval codebook of a prior from its training shapes (docs/method.md §2.5).
 
 Built once with the NumPy encoder (no torch, no augmentation): per shape, `n_store` surface points
 drawn with replacement plus the training noise, and a resample of N_O of them fed to the encoder.
@@ -42,7 +42,7 @@ def _params_and_config(model_or_weightfile):
 def build_codebook(model_or_weightfile, cache, *, n_store: int | None = None, noise_std: float | None = None,
                    seed: int = 12345, category: str | None = None, batch: int = 8, dtype=np.float32,
                    progress: bool = False) -> dict:
-    """Encode every shape of a cache into the codebook (reference §2.5), with the NumPy encoder.
+    """Encode every shape of a cache into the codebook (docs/method.md §2.5), with the NumPy encoder.
 
     Parameters
     ----------

@@ -46,7 +46,7 @@ def network_for(category: str, width_scale: float = 1.0) -> NetworkConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Everything that defines a training run (defaults: the authors' mug run, reference §2).
+    """Everything that defines a training run (defaults: the authors' mug run, docs/method.md §2).
 
     Parameters
     ----------

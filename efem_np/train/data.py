@@ -1,8 +1,8 @@
 """Training data for the shape priors: SDF samples, virtual depth views, and their on-disk cache.
 
-The authors train on precomputed files per shape (reference §2.1): surface points, uniform volume
+The authors train on precomputed files per shape (docs/method.md §2.1): surface points, uniform volume
 samples and near-surface samples with their SDF, and 12 partial point clouds from depth views.
-Their generator is not public (reference §8.3), so this module makes the equivalent from any mesh:
+Their generator is not public (docs/method.md §6.4), so this module makes the equivalent from any mesh:
 
 - `sample_sdf`: ``uniform`` (M, 4) and ``near`` (M, 4) = xyz + signed distance (negative inside),
   and ``surface`` (S, 3), in the canonical frame (`efem_np.geometry.normalize_mesh`);
@@ -89,13 +89,13 @@ def sample_sdf(mesh, rng, *, n_uniform: int = 100_000, n_near: int = 100_000, n_
         points split evenly between the standard deviations in `near_std`.
     n_surface : int
         Surface points returned as they are (the encoder's full point cloud, the "other object"
-        crops of the augmentation and the codebook, reference §2.2 and §2.5).
+        crops of the augmentation and the codebook, docs/method.md §2.2 and §2.5).
     near_std : float or sequence of float
         The noise standard deviations, in canonical units. The default (0.005, 0.02) is a mix as in
-        DeepSDF and ONet-style near-surface sampling (the authors' own value is unknown, §2.1):
+        DeepSDF and ONet-style near-surface sampling (the authors' own value is unknown, docs/method.md §2.1):
         0.005 resolves the zero level set at the resolution the solver's SDF thresholds work at
-        (0.01-0.04 canonical, reference §3.7), and 0.02 covers the band where the
-        noisy, occluded inputs of the M-step lie (input noise 0.01, §2.2), which 0.005 leaves
+        (0.01-0.04 canonical, docs/method.md §3.7), and 0.02 covers the band where the
+        noisy, occluded inputs of the M-step lie (input noise 0.01, docs/method.md §2.2), which 0.005 leaves
         almost empty.
     box : float
         Half side of the uniform box; the default is the authors' extraction box (0.55).

@@ -2,7 +2,7 @@
 
 - `export_numpy` / `save_prior`: our ``.npz`` weight format (`efem_np.nn.weights`).
 - `export_run`: the weight file of a training run, with its codebook and training card.
-- `to_authors_state_dict` / `write_authors_checkpoint`: the authors' checkpoint layout (reference §1.6),
+- `to_authors_state_dict` / `write_authors_checkpoint`: the authors' checkpoint layout (docs/method.md §1.5),
   e.g. to feed our priors to their code or to test the converter.
 - `state_dict_from_authors`, `config_from_state_dict`, `check_state_dict`, `convert_checkpoint`: the
   other way round, used by ``tools/convert_efem_checkpoint.py``.
@@ -39,7 +39,7 @@ __all__ = ["export_numpy", "save_prior", "export_run", "to_authors_state_dict",
 
 AUTHORS_PREFIX = "network_dict."
 
-#: The `NetworkConfig` fields that the shapes of a checkpoint do not tell: the family's (reference §1.1).
+#: The `NetworkConfig` fields that the shapes of a checkpoint do not tell: the family's (docs/method.md §1.1).
 _NOT_IN_SHAPES = ("down_sample_factors", "n_points", "center_pred_scale")
 
 
@@ -128,7 +128,7 @@ def to_authors_state_dict(model: ShapePriorNet) -> "OrderedDict[str, torch.Tenso
 
 
 def write_authors_checkpoint(model: ShapePriorNet, path, epoch: int = 0) -> pathlib.Path:
-    """``torch.save`` a checkpoint laid out as the authors' (``model_state_dict`` etc., reference §1.6)."""
+    """``torch.save`` a checkpoint laid out as the authors' (``model_state_dict`` etc., docs/method.md §1.5)."""
     path = pathlib.Path(path)
     torch.save({"model_state_dict": to_authors_state_dict(model), "optimizers_state_dict": [],
                 "batch": 0, "epoch": int(epoch)}, path)

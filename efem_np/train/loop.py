@@ -1,4 +1,4 @@
-"""Training a shape prior on the CPU (reference §2.3–§2.5; needs torch).
+"""Training a shape prior on the CPU (docs/method.md §2.3–2.5; needs torch).
 
     >>> from efem_np.train import TrainConfig, train
     >>> cfg = TrainConfig.for_category("mug", iterations=20000, batch_size=16, width_scale=0.5)

@@ -1,7 +1,7 @@
 """The torch twin of the shape-prior network, used for training (needs torch).
 
 `ShapePriorNet` mirrors the NumPy inference network (`efem_np.nn`) operation by operation: the
-authors' VN-DGCNN encoder (``vecdgcnn_atten``) and ``inner`` SDF decoder (reference §1). Its
+authors' VN-DGCNN encoder (``vecdgcnn_atten``) and ``inner`` SDF decoder (docs/method.md §1). Its
 ``state_dict()`` uses exactly the names and shapes of `efem_np.nn.params.parameter_shapes`, i.e. the
 authors' checkpoint keys without ``network_dict.``, so trained weights export to the ``.npz`` weight
 format key by key (`efem_np.train.export`).
@@ -49,7 +49,7 @@ __all__ = [
     "VecDGCNNEncoder", "InnerDecoder", "ShapePriorNet", "load_numpy_parameters", "sdf_loss_terms",
 ]
 
-_EPS = 1e-12  # the eps of F.normalize, used by every VN normalisation (reference §1.2)
+_EPS = 1e-12  # the eps of F.normalize, used by every VN normalisation (docs/method.md §1.2)
 
 
 def _xyz_norm(x: torch.Tensor) -> torch.Tensor:
@@ -67,7 +67,7 @@ def _normalize_xyz(x: torch.Tensor) -> torch.Tensor:
     return x / _xyz_norm(x).clamp_min(_EPS)
 
 
-# -- primitive VN layers (reference §1.2) -----------------------------------------------------------
+# -- primitive VN layers (docs/method.md §1.2) -----------------------------------------------------------
 class VecLinear(nn.Module):
     """Channel mixing of vector features, no bias: ``out[:, o] = Σ_c W[o, c] · x[:, c]``.
 
@@ -331,7 +331,7 @@ def _edge_lna_all(lna: "VecLNA", src_f, dst_f, idx) -> torch.Tensor:
     return q - a * k_hat + F.leaky_relu(a, lna.act.negative_slope) * k_hat
 
 
-# -- encoder (reference §1.3) ------------------------------------------------------------------------
+# -- encoder (docs/method.md §1.3) ------------------------------------------------------------------------
 class VecDGCNNEncoder(nn.Module):
     """The authors' VN-DGCNN encoder with optional VN attention (``VecDGCNN_att``).
 
@@ -379,7 +379,7 @@ class VecDGCNNEncoder(nn.Module):
 
     def attention(self, i: int, y: torch.Tensor | None, dst_f: torch.Tensor, *, src_f: torch.Tensor | None = None,
                   idx: torch.Tensor | None = None) -> torch.Tensor:
-        """VN multi-head attention over the K neighbours of layer `i` (reference §1.3 step 3).
+        """VN multi-head attention over the K neighbours of layer `i` (docs/method.md §1.3 (VN attention)).
 
         Pass the edge features `y`, or (fused) ``y=None`` with `src_f` and the neighbours `idx`.
         """
@@ -458,7 +458,7 @@ class VecDGCNNEncoder(nn.Module):
         return z_so3, z_inv, scale, offset
 
 
-# -- decoder (reference §1.4) ------------------------------------------------------------------------
+# -- decoder (docs/method.md §1.4) ------------------------------------------------------------------------
 class ResnetBlockFC(nn.Module):
     """ONet's fully connected ResNet block without shortcut: ``h + fc_1(relu(fc_0(relu(h))))``."""
 
@@ -634,7 +634,7 @@ def load_numpy_parameters(model: ShapePriorNet, params: Mapping[str, np.ndarray]
 
 def sdf_loss_terms(sdf_hat: torch.Tensor, sdf_gt: torch.Tensor, n_uni: int, *, loss_th: float = 0.1,
                    near_weight: float = 1.0, far_weight: float = 0.5):
-    """The authors' weighted L1 reconstruction terms (reference §2.3).
+    """The authors' weighted L1 reconstruction terms (docs/method.md §2.3).
 
     ``e = |sdf_hat − sdf_gt|`` weighted by `near_weight` where ``e < loss_th`` and `far_weight`
     elsewhere (the mask is on the error and carries no gradient). The first `n_uni` queries of each
