@@ -8,7 +8,7 @@ from efem_np.geometry import MeshSDF, camera_positions, render_depth_views
 
 
 def test_camera_positions_spread_and_distances():
-    eyes = camera_positions(12, rng=0)
+    eyes = camera_positions(12, seed=0)
     dist = np.linalg.norm(eyes, axis=1)
     assert ((dist >= 1.6) & (dist <= 2.4)).all()
     elev = np.degrees(np.arcsin(eyes[:, 2] / dist))
@@ -22,7 +22,7 @@ def test_depth_views_on_surface_and_facing_camera():
     r = 0.5  # unit-box object
     m = sphere(r)
     sdf = MeshSDF(m)
-    views, eyes = render_depth_views(sdf, 12, rng=np.random.default_rng(6), return_eyes=True)
+    views, eyes = render_depth_views(sdf, 12, seed=np.random.default_rng(6), return_eyes=True)
     assert len(views) == 12
     for pts, eye in zip(views, eyes):
         assert pts.dtype == np.float32 and pts.ndim == 2 and pts.shape[1] == 3

@@ -282,7 +282,7 @@ def test_depth_noise_has_the_requested_spread():
     plane = trimesh.creation.box(extents=[4.0, 4.0, 0.02])
     plane.apply_translation([0, 0, -0.01])
     pts, _, _ = cast_views([plane], [-1], np.array([[0.0, 0.0, 1.0]]) + [1e-3, 0, 0], np.zeros((1, 3)),
-                           width=80, height=60, noise=0.002, rng=0)
+                           width=80, height=60, noise=0.002, seed=0)
     assert np.std(pts[:, 2]) == pytest.approx(0.002, rel=0.1)
 
 

@@ -30,7 +30,7 @@ def test_shipped_prior_loads_and_runs(name):
 
 def _views_input(prior, mesh, n_views, rng, **camera):
     """`prior.n_points` points resampled from `n_views` virtual depth views of `mesh`."""
-    pts = np.concatenate(render_depth_views(mesh, n_views, rng=rng, **camera))
+    pts = np.concatenate(render_depth_views(mesh, n_views, seed=rng, **camera))
     return pts[rng.integers(0, len(pts), prior.n_points)]
 
 
@@ -64,7 +64,7 @@ def test_encode_takes_a_whole_fused_scan():
     prior = load_prior("mug")
     mesh = normalize_mesh(shapes.generate("mug", 3_000_001))[0]
     rng = np.random.default_rng(2)
-    scan = np.concatenate(render_depth_views(mesh, 4, rng=rng))
+    scan = np.concatenate(render_depth_views(mesh, 4, seed=rng))
     assert len(scan) > 10 * prior.n_points
     few = scan[rng.choice(len(scan), prior.n_points, replace=False)]
     chamfer_few = _chamfer_percent(prior.mesh(prior.encode(few), resolution=64), mesh, rng)

@@ -83,7 +83,7 @@ def main(argv=None) -> None:
         mesh = normalize_mesh(shapes.generate(cats[i % len(cats)], seed))[0]
         rot = Rotation.random(random_state=seed).as_matrix()
         scale, shift = float(rng.uniform(0.08, 0.2)), rng.normal(size=3)
-        views = np.concatenate(render_depth_views(mesh, 4, rng=rng))
+        views = np.concatenate(render_depth_views(mesh, 4, seed=rng))
         pts = views[rng.integers(0, len(views), prior.n_points)]
         latent = prior.encode(scale * pts @ rot.T + shift)
         samples = scale * sample_surface(mesh, cfg.n_store, rng, pick="choice")[0] @ rot.T + shift

@@ -44,7 +44,7 @@ GENERATED = {"mug": ("mug",), "chair": ("chair",), "kitchen": shapes.KITCHEN}
 
 def reconstruct(prior, mesh, rng, *, n_views, transform, elevation=None):
     """Chamfer-L1 (% of diagonal), IoU and relative scale of the prior's reconstruction of a canonical mesh."""
-    views = render_depth_views(mesh, n_views, rng=rng, **({} if elevation is None else {"elevation_range": elevation}))
+    views = render_depth_views(mesh, n_views, seed=rng, **({} if elevation is None else {"elevation_range": elevation}))
     pts = np.concatenate(views)
     pts = pts[rng.integers(0, len(pts), prior.n_points)]
     rot, scale = np.eye(3), 1.0

@@ -86,7 +86,7 @@ DEFAULT_ELEVATION_RANGE = (-30.0, 75.0)
 
 
 def camera_positions(n_views: int = 12, *, distance_range=(1.6, 2.4), elevation_range=DEFAULT_ELEVATION_RANGE,
-                     rng=None) -> np.ndarray:
+                     seed=None) -> np.ndarray:
     """Eye positions of `n_views` cameras around the origin, (n_views, 3) float64.
 
     The placement, since the authors' cameras are unknown (docs/method.md §6.4): elevations stratified
@@ -106,12 +106,12 @@ def camera_positions(n_views: int = 12, *, distance_range=(1.6, 2.4), elevation_
         Distance from the origin, in canonical units (object longest side 1).
     elevation_range : (float, float)
         Degrees above the horizontal plane, within [-90, 90].
-    rng : np.random.Generator or int, optional
+    seed : int, np.random.Generator or None
     """
     n_views = check_scalar(n_views, "n_views", kind=int, low=1)
     d_lo, d_hi = check_range(distance_range, "distance_range", low=0)
     e_lo, e_hi = check_range(elevation_range, "elevation_range", low=-90, high=90)
-    rng = as_rng(rng)
+    rng = as_rng(seed)
     s_lo, s_hi = math.sin(math.radians(e_lo)), math.sin(math.radians(e_hi))
     z = s_lo + (np.arange(n_views) + rng.random(n_views)) / n_views * (s_hi - s_lo)
     golden = math.pi * (3 - math.sqrt(5))
@@ -122,7 +122,7 @@ def camera_positions(n_views: int = 12, *, distance_range=(1.6, 2.4), elevation_
 
 
 def render_depth_views(mesh, n_views: int = 12, *, width: int = 160, height: int = 120, fov_deg: float = 60.0,
-                       distance_range=(1.6, 2.4), elevation_range=DEFAULT_ELEVATION_RANGE, rng=None,
+                       distance_range=(1.6, 2.4), elevation_range=DEFAULT_ELEVATION_RANGE, seed=None,
                        return_eyes: bool = False):
     """Partial point clouds of a mesh seen by virtual depth cameras looking at the origin.
 
@@ -145,7 +145,7 @@ def render_depth_views(mesh, n_views: int = 12, *, width: int = 160, height: int
         Horizontal field of view, degrees.
     distance_range, elevation_range : (float, float)
         See `camera_positions`.
-    rng : np.random.Generator or int, optional
+    seed : int, np.random.Generator or None
     return_eyes : bool
         Also return the (n_views, 3) camera positions.
 
@@ -158,7 +158,7 @@ def render_depth_views(mesh, n_views: int = 12, *, width: int = 160, height: int
     width = check_scalar(width, "width", kind=int, low=1)
     height = check_scalar(height, "height", kind=int, low=1)
     fov_deg = check_scalar(fov_deg, "fov_deg", low=0, high=180, low_inclusive=False, high_inclusive=False)
-    eyes = camera_positions(n_views, distance_range=distance_range, elevation_range=elevation_range, rng=rng)
+    eyes = camera_positions(n_views, distance_range=distance_range, elevation_range=elevation_range, seed=seed)
     views = []
     for eye in eyes:
         # the up vector must not be parallel to the viewing direction; elevation_range may reach the poles

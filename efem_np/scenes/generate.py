@@ -266,11 +266,11 @@ def make_scene(category: str, setup: str, seed: int, meshes=None, *, n_objects=N
         half = float(np.abs(allv[:, :2] - centre[:2]).max())
         scale *= max(1.0, half / (0.3 * defaults["rig_scale"]))
         eyes, targets = camera_rig("corners", scale=scale, centre=centre, target_z=0.35 * hi[2] / scale,
-                                   jitter=0.02, rng=rng)
+                                   jitter=0.02, seed=rng)
     else:
         scale *= max(1.0, float(hi[0] - lo[0]) / 0.6)
         eyes, targets = camera_rig("front", scale=scale, centre=centre, target_z=0.5 * hi[2] / scale,
-                                   jitter=0.01, rng=rng)
+                                   jitter=0.01, seed=rng)
     m = defaults["margin"]
     if lay.room_half is not None:  # the room's inside, walls included
         crop = (np.array([-lay.room_half[0] - m, -lay.room_half[1] - m, -0.05]),
@@ -279,7 +279,7 @@ def make_scene(category: str, setup: str, seed: int, meshes=None, *, n_objects=N
         crop = (np.array([lo[0] - m, lo[1] - m, -0.05]), np.array([hi[0] + m, hi[1] + m, hi[2] + m]))
     labels = list(range(len(world))) + [-1] * len(bg)
     out = render_scene(world + bg, labels, eyes, targets, width=width, height=height, fov_deg=fov_deg,
-                       noise=noise, voxel=voxel, crop=crop, normals=normals, rng=rng)
+                       noise=noise, voxel=voxel, crop=crop, normals=normals, seed=rng)
     if defaults.get("holes"):
         keep = scan_holes(out["points"], rng)
         out = {k: v[keep] for k, v in out.items()}

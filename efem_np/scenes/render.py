@@ -17,7 +17,7 @@ __all__ = ["camera_rig", "room_rig", "scan_holes", "cast_views", "voxel_fuse", "
 
 
 def camera_rig(kind: str, *, scale: float = 1.0, centre=(0.0, 0.0, 0.0), target_z: float = 0.05,
-               jitter: float = 0.0, rng=None):
+               jitter: float = 0.0, seed=None):
     """Camera positions and the points they look at.
 
     Parameters
@@ -34,13 +34,13 @@ def camera_rig(kind: str, *, scale: float = 1.0, centre=(0.0, 0.0, 0.0), target_
         Height of the point looked at, before scaling.
     jitter : float
         Standard deviation of a random offset of each camera, metres (before scaling).
-    rng : np.random.Generator or int, optional
+    seed : int, np.random.Generator or None
 
     Returns
     -------
     eyes, targets : (4, 3) float64
     """
-    rng = as_rng(rng)
+    rng = as_rng(seed)
     scale = check_scalar(scale, "scale", low=0, low_inclusive=False)
     if kind == "corners":
         eyes = np.array([[0.6, 0.4, 0.6], [0.6, -0.4, 0.6], [-0.6, 0.4, 0.6], [-0.6, -0.4, 0.6]])
@@ -113,7 +113,7 @@ def scan_holes(points, rng, *, n=(4, 10), radius=(0.1, 0.35)):
 
 
 def cast_views(meshes, labels, eyes, targets, *, width: int = 640, height: int = 480, fov_deg: float = 70.0,
-               noise: float = 0.0, rng=None):
+               noise: float = 0.0, seed=None):
     """Ray-cast one depth image per camera and turn every hit into a labelled 3D point.
 
     Parameters
@@ -130,7 +130,7 @@ def cast_views(meshes, labels, eyes, targets, *, width: int = 640, height: int =
         Horizontal field of view.
     noise : float
         Standard deviation of Gaussian depth noise, metres along the optical axis.
-    rng : np.random.Generator or int, optional
+    seed : int, np.random.Generator or None
 
     Returns
     -------
@@ -139,7 +139,7 @@ def cast_views(meshes, labels, eyes, targets, *, width: int = 640, height: int =
     camera : (M,) int64
         Which camera saw each point.
     """
-    rng = as_rng(rng)
+    rng = as_rng(seed)
     noise = check_scalar(noise, "noise", low=0)
     labels = np.asarray(labels, np.int64)
     scene, ids = raycasting_scene(meshes)
@@ -213,12 +213,12 @@ def oriented_normals(points, eyes_per_point, radius: float, max_nn: int = 30) ->
 
 
 def render_scene(meshes, labels, eyes, targets, *, width: int = 640, height: int = 480, fov_deg: float = 70.0,
-                 noise: float = 0.0015, voxel: float = 0.003, crop=None, normals: bool = True, rng=None) -> dict:
+                 noise: float = 0.0015, voxel: float = 0.003, crop=None, normals: bool = True, seed=None) -> dict:
     """Views → fused, cropped, voxel-downsampled cloud with labels and camera-facing normals.
 
     Parameters
     ----------
-    meshes, labels, eyes, targets, width, height, fov_deg, noise, rng
+    meshes, labels, eyes, targets, width, height, fov_deg, noise, seed
         As in `cast_views`.
     voxel : float
         Voxel size, metres.
@@ -234,7 +234,7 @@ def render_scene(meshes, labels, eyes, targets, *, width: int = 640, height: int
         ``camera`` (M,) int64.
     """
     pts, lab, cam = cast_views(meshes, labels, eyes, targets, width=width, height=height, fov_deg=fov_deg,
-                               noise=noise, rng=rng)
+                               noise=noise, seed=seed)
     if crop is not None:
         lo, hi = (np.asarray(c, np.float64) for c in crop)
         keep = np.all((pts >= lo) & (pts <= hi), axis=1)

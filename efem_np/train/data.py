@@ -247,7 +247,7 @@ def _build_one(task: dict) -> dict:
                                         box=settings["box"], method=settings["method"])
     views, eyes = render_depth_views(sdf, settings["n_views"], width=settings["width"], height=settings["height"],
                                      fov_deg=settings["fov_deg"], distance_range=settings["distance_range"],
-                                     elevation_range=settings["elevation_range"], rng=rng, return_eyes=True)
+                                     elevation_range=settings["elevation_range"], seed=rng, return_eyes=True)
     counts = [len(v) for v in views]
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     method = sdf.auto_method() if settings["method"] == "auto" else settings["method"]

@@ -135,7 +135,7 @@ def plot_prior_sheet(prior="mug", shapes=None, *, n: int = 8, category: str | No
         if is_mesh and n_views is not None:
             from ..geometry.camera import render_depth_views
 
-            seen = np.concatenate(render_depth_views(shape, n_views, rng=rng))
+            seen = np.concatenate(render_depth_views(shape, n_views, seed=rng))
             pts = seen[rng.integers(0, len(seen), n_in)]
         elif is_mesh:
             pts = np.asarray(trimesh.sample.sample_surface(shape, n_in, seed=rng)[0], np.float64)
