@@ -13,16 +13,15 @@ Input handling, decided once here:
   length and order. The scene is never refused for them (depth sensors emit NaN for missing
   returns).
 - **Too few points**: a cloud with fewer finite points than the smallest instance the presets
-  accept (``min_proposal_size``, 300 for every shipped preset) raises ValueError: it cannot hold
-  an object.
+  accept (the largest ``min_proposal_size`` of the priors' presets) raises ValueError: it cannot
+  hold an object.
 - **Normals**: given normals are normalised; zero-length ones, or all of them when none are
   given, are estimated with Open3D — ``estimate_normals`` with a hybrid search (radius 5 × the
   median nearest-neighbour spacing, at most 30 neighbours), then oriented towards a viewpoint far
-  above the scene's centroid (along ``up_axis``), as for a camera looking down at a table. On the
-  development scenes this agrees in sign with the true outward normals for ~80 % of all points
-  (~70 % of object points); Open3D's ``orient_normals_consistent_tangent_plane`` took 3–4 s and
-  was no better (53–73 % on objects). Give normals when you have them; `Segmentation.notes` says
-  when they were estimated.
+  above the scene's centroid (along ``up_axis``), as for a camera looking down at a table: the
+  sides of objects face every way, so many estimated normals come out flipped (the README says how
+  many), and Open3D's tangent-plane propagation is slower without doing better. Give normals when
+  you have them; `Segmentation.notes` says when they were estimated.
 - **Units**: coordinates are metres (`units` converts cm and mm in, and the result's lengths back
   out). A scene too sparse for the priors' largest objects to span a few point spacings, or
   smaller than their smallest object, is refused with the unit it looks like.
@@ -464,7 +463,7 @@ def segment(points, normals=None, *, priors=(DEFAULT_FAMILY,), preset=None, seed
         the smallest voxel that leaves at most this many points, and every input point then
         takes the masks of its nearest solved point. The solver's cost grows with the points
         in each proposal's neighbourhood, so this bounds time and memory on dense scans (a
-        1M-point scan); the authors' scenes hold 30–130k points and are solved as they are.
+        1M-point scan); a scene below it is solved as it is.
         ``min_proposal_size`` is scaled by the downsampling ratio. None: never downsample.
     callback : callable, optional
         Watches the EM solve (`efem_np.solver.solve.solve`): called with each event (initial

@@ -131,7 +131,7 @@ def render_depth_views(mesh, n_views: int = 12, *, width: int = 160, height: int
     Open3D's `RaycastingScene` and every pixel that hits the surface gives the point
     ``eye + t_hit * direction`` in the object frame, the analogue of the authors' ``dep_pcl_{v}``
     files (docs/method.md §2.1). With the defaults a unit-box object covers about a third of the image
-    and each view has roughly 1,000-4,000 points (front surfaces only: a depth camera sees the
+    and each view holds a few thousand points (front surfaces only: a depth camera sees the
     first hit).
 
     Parameters

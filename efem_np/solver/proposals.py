@@ -58,7 +58,7 @@ class Ragged:
         """Pack (owner, index) pairs in any order; returns the Ragged and the permutation applied."""
         owner = np.asarray(owner, dtype=np.int64)
         index = np.asarray(index, dtype=np.int64)
-        # One stable sort of (row, index) keys: lexsort's permutation, about 3x faster. Indices may
+        # One stable sort of (row, index) keys: lexsort's permutation at the cost of one argsort. Indices may
         # be negative (the joint step's background owner), hence the shift.
         low = int(index.min(initial=0))
         span = int(index.max(initial=low)) - low + 1

@@ -11,12 +11,8 @@ Their generator is not public (docs/method.md §6.4), so this module makes the e
 - `build_cache` / `ShapeCache`: one compressed ``.npz`` per shape plus ``manifest.json``,
   resumable, deterministic, parallel over shapes.
 
-No torch here (the module lives under ``train/`` because only training needs it).
-
-Measured on this project's 2-core machine (shared with other jobs, so +-30 %): a 10k-face closed
-mesh takes ~1.0 s with 100k + 100k SDF samples, 20k surface points and 12 views, a 12-16k-face soup
-or scan (winding-number sign) 1.7-1.9 s, and a file is ~3.5 MB. The defaults (80k + 80k) take
-0.7-1.6 s and ~3.0 MB per shape, so a 300-shape cache takes 4-6 min and ~0.9 GB.
+No torch here (the module lives under ``train/`` because only training needs it). What a cache
+costs in time and disk is in weights/TRAINING.md ("Training data").
 """
 
 from __future__ import annotations
@@ -299,12 +295,10 @@ def build_cache(meshes: Iterable, out_dir, *, seed: int = 0, n_uniform: int = 80
     Deterministic: each shape's random stream comes from (seed, name) (`shape_rng`), so the content
     does not depend on order, on the other shapes, or on `workers`. One build per folder at a time.
 
-    Measured (2 shared cores; the manifest keeps each shape's ``seconds`` and ``bytes``): per shape 1.0-1.9 s and ~3.5 MB with n_uniform = n_near = 100k, 0.7-1.6 s and
-    ~3.0 MB with the defaults (80k + 80k, 20k surface points, 12 views of 600-5,000 points); 52
-    development meshes took 0.9-1.2 s each with ``workers=1`` and 0.8-1.2 s with ``workers=2``
-    (Open3D's distance query runs on one core, so two workers help when both cores are free).
-    300 shapes: 4-6 min, ~0.9 GB. The first shape of each process costs ~4 s more (Open3D, Numba
-    cache), and the very first run after installation ~5 s to compile the winding-number kernels.
+    The manifest keeps each shape's ``seconds`` and ``bytes``; weights/TRAINING.md ("Training
+    data") gives typical figures. Open3D's distance query runs on one core, so two workers help
+    when both cores are free; the first shape of each process also pays for loading Open3D and
+    the Numba kernels.
 
     Parameters
     ----------
@@ -523,8 +517,8 @@ class ShapeCache:
     keep_in_memory : int
         How many shapes to keep loaded (least recently used first out); 0 loads from disk on
         every access. A training loop drawing a batch from a few hundred shapes decompresses a few
-        MB per shape per draw, so keeping them all is worth it when memory allows (~3 MB each with
-        the defaults).
+        MB per shape per draw, so keeping them all is worth it when memory allows (each takes about
+        its file's size).
 
     Examples
     --------
