@@ -30,11 +30,11 @@ gradients included: partial sums per piece, added in piece order) are bitwise re
 from __future__ import annotations
 
 import os
-import threading
-from concurrent.futures import ThreadPoolExecutor
 
 import numba
 import numpy as np
+
+from .._parallel import default_threads, run_pieces
 
 __all__ = ["NORM_EPS", "make_consts", "edge_lna_mean_fwd", "edge_lna_mean_bwd", "first_edge_lna_mean_fwd",
            "first_edge_lna_mean_bwd", "run_batch_pieces", "using_threads"]
@@ -278,8 +278,6 @@ def first_edge_lna_mean_bwd(xyz, nbr, w_t, u_t, consts, gout, gxyz, gw_t, gu_t, 
 
 
 # -- threads ---------------------------------------------------------------------------------------
-_POOL = None
-_POOL_LOCK = threading.Lock()
 
 
 _THREADS = None  # set by `using_threads`; None: `efem_np._parallel.default_threads()`
@@ -288,8 +286,6 @@ _THREADS = None  # set by `using_threads`; None: `efem_np._parallel.default_thre
 def _threads() -> int:
     if _THREADS is not None:
         return _THREADS
-    from .._parallel import default_threads
-
     return default_threads()
 
 
@@ -310,16 +306,6 @@ class using_threads:
         return False
 
 
-def _pool(threads: int) -> ThreadPoolExecutor:
-    global _POOL
-    with _POOL_LOCK:
-        if _POOL is None or _POOL._max_workers != threads:  # noqa: SLF001
-            if _POOL is not None:
-                _POOL.shutdown(wait=True)
-            _POOL = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="efem_np-train")
-        return _POOL
-
-
 def run_batch_pieces(fn, batch: int, piece: int = 1) -> list:
     """``[fn(slice) for slice in pieces of the batch]`` over threads; the pieces never depend on
     the thread count (``EFEM_NP_THREADS`` or the usable cores), so neither do the results."""
@@ -327,4 +313,4 @@ def run_batch_pieces(fn, batch: int, piece: int = 1) -> list:
     threads = min(_threads(), len(pieces))
     if threads <= 1 or os.environ.get("NUMBA_DISABLE_JIT") == "1":
         return [fn(p) for p in pieces]
-    return list(_pool(threads).map(fn, pieces))
+    return run_pieces(fn, pieces, threads)
