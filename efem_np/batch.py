@@ -179,10 +179,10 @@ def _check_priors(priors, preset):
     The priors are loaded here once, and `preset` resolved against them, so that a bad name, file
     or setting fails the call with `segment`'s own message instead of failing every scene.
     """
-    from .segmentation import _configs, _load_priors
+    from .segmentation import load_priors, solver_configs
 
-    loaded, names = _load_priors(priors)
-    _configs(preset, loaded, names)
+    loaded, names = load_priors(priors)
+    solver_configs(preset, loaded, names)
     items = [priors] if isinstance(priors, (str, os.PathLike)) or not hasattr(priors, "__iter__") else list(priors)
     specs = []
     for item, prior in zip(items, loaded):

@@ -107,9 +107,9 @@ class FateRecorder:
         self.accepted_ids: list[int] = []
 
     def _label(self, scene) -> None:
-        from .solver.reject import _nearest
+        from .geometry.neighbors import nearest
 
-        idx, _ = _nearest(self._gt_points, scene.points)
+        idx, _ = nearest(self._gt_points, scene.points)
         self.labels = self._gt_instance[idx]
 
     def _sits_on(self, pool) -> tuple[dict, dict]:
@@ -221,15 +221,15 @@ def explain(scene, *, priors=(DEFAULT_FAMILY,), preset=None, seed=0, up_axis: st
         One per ground-truth object, by instance id.
     """
     from .io import read_scene
-    from .segmentation import _configs, _load_priors, segment
+    from .segmentation import load_priors, segment, solver_configs
 
     data = read_scene(scene) if not isinstance(scene, dict) else scene
     if "instance" not in data:
         raise ValueError("The parameter `scene` must carry ground truth (`instance` labels) to be explained")
     points = np.asarray(data["points"], np.float32)
     instance = np.asarray(data["instance"], np.int64)
-    prior_objs, names = _load_priors(priors)
-    configs = _configs(preset, prior_objs, names)
+    prior_objs, names = load_priors(priors)
+    configs = solver_configs(preset, prior_objs, names)
     rec = FateRecorder(points, instance)
     seg = segment(points, data.get("normals"), priors=prior_objs, preset=preset, seed=seed, up_axis=up_axis,
                   max_points=max_points, callback=rec)

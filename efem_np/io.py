@@ -282,7 +282,7 @@ def read_points(path):
 
     # Open3D warns on stdout and its PLY reader prints on the C stderr; a bad file should give
     # our one error, with what the reader said in it, and a good one nothing at all.
-    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error), _captured_stderr() as said:
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error), captured_stderr() as said:
         pcd = o3d.io.read_point_cloud(str(p))
     pts = np.asarray(pcd.points, dtype=np.float32)
     if len(pts) == 0:
@@ -322,7 +322,7 @@ class _Said:
 
 
 @contextlib.contextmanager
-def _captured_stderr():
+def captured_stderr():
     """Collect what C code writes to file descriptor 2 while the block runs (into `.text`)."""
     import sys
 

@@ -258,10 +258,10 @@ def read_scan(path):
     """
     import open3d as o3d
 
-    from .io import _captured_stderr
+    from .io import captured_stderr
 
     p = pathlib.Path(os.fspath(path))
-    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error), _captured_stderr() as said:
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error), captured_stderr() as said:
         mesh = o3d.io.read_triangle_mesh(str(p))
     points = np.asarray(mesh.vertices, dtype=np.float32)
     if len(points) == 0:

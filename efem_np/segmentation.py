@@ -142,7 +142,7 @@ class Segmentation:
         if self.points is None:
             raise ValueError("this Segmentation holds no points (it was read from a result file)")
         finite = np.isfinite(self.points).all(axis=1)
-        palette = np.array(_TAB20, dtype=np.float64) / 255.0
+        palette = np.array(INSTANCE_COLOURS, dtype=np.float64) / 255.0
         colours = np.full((len(self.points), 3), 0.6)
         fg = self.labels >= 0
         colours[fg] = palette[self.labels[fg] % len(palette)]
@@ -276,14 +276,16 @@ class Segmentation:
 
 
 # matplotlib's tab20 (without its greys), for instance colours
-_TAB20 = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
-          (227, 119, 194), (188, 189, 34), (23, 190, 207), (174, 199, 232), (255, 187, 120), (152, 223, 138),
-          (255, 152, 150), (197, 176, 213), (196, 156, 148), (247, 182, 210), (219, 219, 141), (158, 218, 229)]
+INSTANCE_COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+                    (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207), (174, 199, 232),
+                    (255, 187, 120), (152, 223, 138), (255, 152, 150), (197, 176, 213), (196, 156, 148),
+                    (247, 182, 210), (219, 219, 141), (158, 218, 229)]
 
 
 # -- inputs ------------------------------------------------------------------------------------------
 
-def _load_priors(priors):
+def load_priors(priors):
+    """The priors `segment` was given, loaded, and the category name each labels its instances with."""
     from .prior import ShapePrior, UnknownPriorError, load_prior
 
     if isinstance(priors, (str, os.PathLike, ShapePrior)):
@@ -349,7 +351,7 @@ def _instance_category(prior, name: str, matched: str) -> str:
     return head if head in cats else name
 
 
-def _configs(preset, priors, names):
+def solver_configs(preset, priors, names):
     """One SolverConfig per prior (see `segment`)."""
     from collections.abc import Mapping
 
@@ -493,8 +495,8 @@ def segment(points, normals=None, *, priors=(DEFAULT_FAMILY,), preset=None, seed
     if max_points is not None and (isinstance(max_points, bool) or not isinstance(max_points, (int, np.integer))
                                    or max_points < 1000):
         raise ValueError(f"The parameter `max_points` must be None or an int >= 1000; got {max_points!r}")
-    prior_objs, names = _load_priors(priors)
-    configs = _configs(preset, prior_objs, names)
+    prior_objs, names = load_priors(priors)
+    configs = solver_configs(preset, prior_objs, names)
 
     if isinstance(points, (str, os.PathLike)):
         from .io import read_points

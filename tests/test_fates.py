@@ -62,7 +62,7 @@ def test_explain_accepts_the_spheres_and_counts_their_crops(prior, tmp_path):
 
 def test_explain_command_writes_the_fates(prior, tmp_path, capsys, monkeypatch):
     # the analytic sphere prior is a Python object, not a weight file: hand it to the command
-    monkeypatch.setattr("efem_np.segmentation._load_priors", lambda priors: ([prior], ["sphere"]))
+    monkeypatch.setattr("efem_np.segmentation.load_priors", lambda priors: ([prior], ["sphere"]))
     pts, nrm, inst = sphere_scene(THREE_SPHERES)
     scene = tmp_path / "scene_000.npz"
     np.savez(scene, points=pts, normals=nrm, instance=inst, semantic=(inst >= 0).astype(np.int32),

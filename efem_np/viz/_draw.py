@@ -10,9 +10,9 @@ MESH_ALPHA = 0.55
 
 def palette():
     """Instance colours: the tab20 cycle of `Segmentation.to_open3d` (same colour per instance)."""
-    from ..segmentation import _TAB20
+    from ..segmentation import INSTANCE_COLOURS
 
-    return np.asarray(_TAB20, np.float64) / 255.0
+    return np.asarray(INSTANCE_COLOURS, np.float64) / 255.0
 
 
 def label_colours(labels):
