@@ -1,10 +1,11 @@
 """Running independent pieces of work on several cores, with results independent of the core count.
 
-The decoder's query chunks and the encoder's sub-batches are independent, so each thread takes
-whole pieces and BLAS runs single-threaded inside each (threadpoolctl). On this project's 2-core
-target that beats one piece at a time with multi-threaded BLAS (the elementwise passes between
-matmuls parallelise too), and because a piece is always computed the same way, by one thread,
-the results are bitwise identical whatever the thread count.
+The decoder's query chunks, the encoder's sub-batches, the winding-number queries and the
+training kernels' batches are independent pieces, so each thread takes whole pieces and BLAS runs
+single-threaded inside each (threadpoolctl): the elementwise passes between matmuls then run in
+parallel too, and because a piece is always computed the same way, by one thread, the results are
+bitwise identical whatever the thread count. This module is also the one place that decides how
+many threads that is.
 """
 
 from __future__ import annotations

@@ -326,7 +326,6 @@ def check_scalar(value, name: str, *, kind=float, low=None, high=None, low_inclu
     return v
 
 
-
 def check_range(value, name: str, low=None, high=None) -> tuple[float, float]:
     """Check a (low, high) pair of finite numbers with low <= high, ``low > `low` `` and ``high <= `high` ``."""
     try:
@@ -339,6 +338,7 @@ def check_range(value, name: str, low=None, high=None) -> tuple[float, float]:
                   + (f" and high <= {high}" if high is not None else ""))
         raise ValueError(f"The parameter `{name}` must be a (low, high) pair, low <= high{bounds}; got {value!r}")
     return lo, hi
+
 
 def check_choice(value, name: str, choices):
     """Return `value` if it is one of `choices`; otherwise raise a ValueError listing them."""
@@ -354,7 +354,6 @@ def check_choice(value, name: str, choices):
     return value
 
 
-
 def check_trimesh(value, name: str = "mesh"):
     """Return `value` if it is a `trimesh.Trimesh`, else raise a TypeError (with a hint for a Scene)."""
     # A Trimesh can only exist once trimesh is imported, so it is looked up, never imported, here.
@@ -365,6 +364,7 @@ def check_trimesh(value, name: str = "mesh"):
             hint = " (flatten a Scene with `read_mesh` or `scene.to_mesh()`)"
         _fail(name, "a trimesh.Trimesh", f"{type(value).__name__}{hint}", TypeError)
     return value
+
 
 def as_rng(seed) -> np.random.Generator:
     """Turn None, a non-negative int, a `SeedSequence` or a `Generator` into a `np.random.Generator`.

@@ -77,7 +77,7 @@ class Segmentation:
         Time per solver stage (and ``prepare``: validation and normals; ``total``).
     active_counts : list of (step, [active proposals per prior])
     step_profile : list of dict
-        The decoder's work and the seconds of every E-step (`efem_np.solver.SolverResult`).
+        The decoder's work and the seconds of every E-step (`efem_np.solver.solve.SolverResult`).
     notes : list of str
         What `segment` assumed or changed about the input, one sentence each (normals estimated,
         scene downsampled); the command line prints them on stderr.

@@ -12,9 +12,9 @@ import efem_np
 
 PACKAGE = Path(efem_np.__file__).resolve().parent
 TRAIN = PACKAGE / "train"
-# The command line is also the front door to training: its training commands import
+# The command line is also the front door to training: its `train` command imports
 # `efem_np.train` inside the command, so that every other command runs without it (and without torch).
-CLI_TRAINING_COMMANDS = {"_cmd_train", "_cmd_export", "_cmd_codebook"}
+CLI_TRAINING_COMMANDS = {"_cmd_train"}
 
 
 def _package_files(suffixes=(".py",)):

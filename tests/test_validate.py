@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from efem_np._validate import (as_normals, as_point_cloud, as_points, as_rng, check_choice,
                                check_scalar)

@@ -36,7 +36,7 @@ import time
 import numpy as np
 
 from .._errors import one_line
-from ..families import FAMILIES
+from ..families import DEFAULT_FAMILY, FAMILIES
 from .._json import json_safe
 from .._parallel import usable_cores
 from ..io import file_digest
@@ -321,7 +321,7 @@ def run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, m
     if preset and "efem" in methods:
         from ..solver.config import load_preset
 
-        load_preset("mug", preset)  # unknown or bad settings fail here, before any work
+        load_preset(DEFAULT_FAMILY, preset)  # unknown or bad settings fail here, before any work
     preset = preset or None
 
     # quick with --setups: those sets of the full suite, at the quick suite's scale

@@ -65,7 +65,11 @@ METHODS = ("efem", "dbscan")
 LABELS = {"efem": "EFEM", "dbscan": "DBSCAN"}
 """How the tables and pictures name each method."""
 
-PRIOR_FOR = {**{c: f.name for f in reversed(FAMILIES.values()) for c in f.categories}, **{f: f for f in FAMILIES}}
+PRIOR_FOR = {f: f for f in FAMILIES}
+for _family in FAMILIES.values():
+    for _category in _family.categories:
+        PRIOR_FOR.setdefault(_category, _family.name)
+del _family, _category
 """The shipped prior EFEM uses for a scene category: a family's own, else the family that covers it."""
 
 SCENE_SEED = 2_000_000

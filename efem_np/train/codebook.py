@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..config import NetworkConfig
 from ..families import DEFAULT_FAMILY, FAMILIES, family_covering
 from ..solver.codebook import PCA_SIGN_RULE, pca_basis
 from ._cache import cache_names, open_cache
@@ -39,6 +40,18 @@ def _params_and_config(model_or_weightfile):
     return weights.params, weights.config, weights.categories
 
 
+def _family_for(categories, config) -> str:
+    exact = family_covering(categories)
+    if exact is not None:
+        return exact.name
+    if categories:
+        wider = [f for f in FAMILIES.values() if set(categories) <= set(f.categories)]
+        return min(wider, key=lambda f: len(f.categories)).name if wider else DEFAULT_FAMILY
+    same_input = [f.name for f in FAMILIES.values() if f.network.get("n_points", NetworkConfig().n_points)
+                  == config.n_points]
+    return same_input[0] if same_input else DEFAULT_FAMILY
+
+
 def build_codebook(model_or_weightfile, cache, *, n_store: int | None = None, noise_std: float | None = None,
                    seed: int = 12345, category: str | None = None, batch: int = 8, dtype=np.float32,
                    progress: bool = False) -> dict:
@@ -58,7 +71,8 @@ def build_codebook(model_or_weightfile, cache, *, n_store: int | None = None, no
         function of (weights, cache, arguments).
     category : str, optional
         The family (`efem_np.families.FAMILIES`) whose defaults apply. When omitted, the family
-        that covers exactly the weight file's categories, else the default family.
+        that covers exactly the weight file's categories, else the smallest one that covers them
+        all; without categories, the first family whose network takes as many input points.
     batch : int
         Shapes per encoder call (the authors use 8; the result does not depend on it).
     dtype : float32 (default, as the authors) or float64
@@ -72,8 +86,7 @@ def build_codebook(model_or_weightfile, cache, *, n_store: int | None = None, no
 
     params, config, categories = _params_and_config(model_or_weightfile)
     if category is None:
-        covering = family_covering(categories)
-        category = covering.name if covering is not None else DEFAULT_FAMILY
+        category = _family_for(categories, config)
     family = FAMILIES.get(category, FAMILIES[DEFAULT_FAMILY])
     n_store = int(n_store if n_store is not None else family.n_store)
     if n_store < 1:

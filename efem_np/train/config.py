@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from ..config import NetworkConfig
-from ..families import FAMILIES
+from ..families import DEFAULT_FAMILY, FAMILIES
 from .augment import AugmentConfig
 
 __all__ = ["CPU_RECIPE", "TrainConfig", "network_for"]
@@ -131,7 +131,7 @@ class TrainConfig:
         The canonical frame's up axis recorded in the weight file (the caches are Z-up).
     """
 
-    category: str = "mug"
+    category: str = DEFAULT_FAMILY
     network: NetworkConfig = field(default_factory=NetworkConfig.efem_mug)
     augment: AugmentConfig | None = None
     batch_size: int = 32

@@ -44,7 +44,6 @@ __all__ = ["sample_sdf", "build_cache", "ShapeCache", "cache_settings", "shape_r
 
 CACHE_FORMAT = 1
 DEFAULT_BOX = 0.55  # half side of the sampling box: the authors' mesh extraction box [-0.55, 0.55]^3
-_ARRAY_KEYS = ("uniform", "near", "surface", "views", "view_offsets", "view_eyes", "normalize_transform")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -67,7 +66,7 @@ def _stds(near_std):
     return stds
 
 
-def sample_sdf(mesh, rng, *, n_uniform: int = 100_000, n_near: int = 100_000, n_surface: int = 20_000,
+def sample_sdf(mesh, seed, *, n_uniform: int = 100_000, n_near: int = 100_000, n_surface: int = 20_000,
                near_std=(0.005, 0.02), box: float = DEFAULT_BOX, method: str = "auto",
                threads=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Signed-distance samples of one mesh, as in the authors' ``points_uni`` / ``points_nss`` / ``pointcloud``.
@@ -77,7 +76,7 @@ def sample_sdf(mesh, rng, *, n_uniform: int = 100_000, n_near: int = 100_000, n_
     mesh : trimesh.Trimesh or efem_np.geometry.MeshSDF
         In the canonical frame (`efem_np.geometry.normalize_mesh`: longest side 1, centred); the
         samples are in the mesh's own frame, which is not changed here.
-    rng : np.random.Generator or int
+    seed : int, np.random.Generator or None
     n_uniform : int
         Points uniform in the box [-box, box]^3.
     n_near : int
@@ -107,7 +106,7 @@ def sample_sdf(mesh, rng, *, n_uniform: int = 100_000, n_near: int = 100_000, n_
     surface : (n_surface, 3) float32
     """
     sdf = as_mesh_sdf(mesh, threads)
-    rng = as_rng(rng)
+    rng = as_rng(seed)
     n_uniform = _count(n_uniform, "n_uniform")
     n_near = _count(n_near, "n_near")
     n_surface = _count(n_surface, "n_surface")

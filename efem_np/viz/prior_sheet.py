@@ -8,6 +8,7 @@ import os
 import numpy as np
 
 from ..evaluation.metrics import chamfer_l1
+from ..families import DEFAULT_FAMILY
 from ._camera import frame, parse_view, view_basis
 from ._draw import draw_mesh
 from ._figure import check_path, new_figure, save_if_asked
@@ -15,7 +16,7 @@ from ._figure import check_path, new_figure, save_if_asked
 __all__ = ["plot_prior_sheet"]
 
 
-def plot_prior_sheet(prior="mug", shapes=None, *, n: int = 8, category: str | None = None, seed: int = 3_000_000,
+def plot_prior_sheet(prior=DEFAULT_FAMILY, shapes=None, *, n: int = 8, category: str | None = None, seed: int = 3_000_000,
                      ncols: int = 4, resolution: int = 64, n_points: int | None = None, n_views: int | None = None,
                      show_truth: bool = False, names=None, view="oblique", path=None, title: str | None = None,
                      figsize=None, dpi: int = 100):
@@ -97,7 +98,7 @@ def plot_prior_sheet(prior="mug", shapes=None, *, n: int = 8, category: str | No
     if shapes is None:
         from ..shapes import CATEGORIES, generate
 
-        cats = [category] if category is not None else [c for c in pr.categories if c in CATEGORIES] or ["mug"]
+        cats = [category] if category is not None else [c for c in pr.categories if c in CATEGORIES] or [DEFAULT_FAMILY]
         if category is not None and category not in CATEGORIES:
             raise ValueError(f"The parameter `category` must be one of {', '.join(map(repr, CATEGORIES))}; got "
                              f"{category!r}")
