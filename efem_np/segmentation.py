@@ -186,8 +186,8 @@ class Segmentation:
 
         write_result(path, labels=self.labels, masks=self.masks, scores=self.scores, categories=self.categories,
                      rotations=self.rotations, translations=self.translations, scales=self.scales,
-                     bbox_extents=self.bbox_extents, score_stationary=self.stationarity,
-                     score_coverage=self.coverage)
+                     bbox_extents=self.bbox_extents,
+                     **{key: getattr(self, attr) for attr, key in _SCORE_KEYS})
         if mesh_dir is not None:
             self.save_meshes(mesh_dir, stem=Path(os.fspath(path)).stem)
 
@@ -225,7 +225,7 @@ class Segmentation:
         where = f"result file {str(Path(os.fspath(path)))!r}"
         k = len(fields["scores"])
         factors = {}
-        for attr, key in (("stationarity", "score_stationary"), ("coverage", "score_coverage")):
+        for attr, key in _SCORE_KEYS:
             if key in fields:
                 a = np.asarray(fields[key])
                 if a.shape != (k,) or a.dtype.kind not in "fiu":
@@ -239,7 +239,7 @@ class Segmentation:
             folder, stem = Path(os.fspath(mesh_dir)), Path(os.fspath(path)).stem
             meshes = []
             for i, category in enumerate(fields["categories"]):
-                target = folder / f"{stem}_{i:03d}_{category}.ply"
+                target = _mesh_file(folder, stem, i, category)
                 if not target.is_file():
                     raise FileNotFoundError(f"{where}: instance {i} has no mesh {str(target)!r} (written by "
                                             f"save(..., mesh_dir=) or --mesh-dir)")
@@ -268,11 +268,20 @@ class Segmentation:
         folder.mkdir(parents=True, exist_ok=True)
         written = []
         for k, mesh in enumerate(self.meshes):
-            target = folder / f"{stem}_{k:03d}_{self.categories[k]}.ply"
+            target = _mesh_file(folder, stem, k, self.categories[k])
             with atomic_write(target) as f:
                 mesh.export(f, file_type="ply")
             written.append(target)
         return written
+
+
+# The scores a result file stores besides the confidence: (attribute, file key).
+_SCORE_KEYS = (("stationarity", "score_stationary"), ("coverage", "score_coverage"))
+
+
+def _mesh_file(folder: Path, stem: str, k: int, category: str) -> Path:
+    """Where `Segmentation.save_meshes` writes instance `k`'s mesh and `Segmentation.load` finds it."""
+    return folder / f"{stem}_{k:03d}_{category}.ply"
 
 
 # matplotlib's tab20 (without its greys), for instance colours

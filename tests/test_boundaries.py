@@ -22,15 +22,17 @@ def _package_files(suffixes=(".py",)):
                   and "__pycache__" not in p.parts)
 
 
-def _module_name(path: Path) -> str:
-    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+def _module_name(path: Path, root: Path) -> str:
+    parts = path.relative_to(root).with_suffix("").parts
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def _imports(path: Path):
-    """(imported module, enclosing function or None, line) for every import in `path`."""
+def _imports(path: Path, root: Path = PACKAGE.parent):
+    """(imported module, enclosing function or None, line) for every import in `path`, a module
+    of the package that lies in `root`."""
     tree = ast.parse(path.read_text(), filename=str(path))
-    package = _module_name(path) if path.name == "__init__.py" else _module_name(path).rpartition(".")[0]
+    module = _module_name(path, root)
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
     found = []
 
     def visit(node, function):
@@ -118,16 +120,8 @@ def test_the_checks_see_an_offender(tmp_path):
     sample = tmp_path / "efem_np" / "solver" / "x.py"
     sample.parent.mkdir(parents=True)
     sample.write_text("import os\n\ndef f():\n    from ..train import loop\n")
-    assert any(m.startswith("efem_np.train") for m, _, _ in _imports_in(sample, tmp_path))
+    assert any(m.startswith("efem_np.train") for m, _, _ in _imports(sample, tmp_path))
     assert _CHECKOUT.search('ROOT / "../shared/data/meshes"')
     assert _FILE_PARENTS.search("Path(__file__).resolve().parent.parent.parent").group(1).count(".parent") == 3
     assert len(_package_files()) > 50
 
-
-def _imports_in(path: Path, root: Path):
-    global PACKAGE
-    saved, PACKAGE = PACKAGE, root / "efem_np"
-    try:
-        return _imports(path)
-    finally:
-        PACKAGE = saved

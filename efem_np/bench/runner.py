@@ -209,6 +209,17 @@ def _check_dir(value, name: str) -> pathlib.Path:
     return p
 
 
+def _data_folder(value, name: str, default, quick: bool, notes: list, skipped: str):
+    """A data folder argument: "auto" takes `default()` (none in the quick suite, and a note
+    `skipped` when there is none), anything else is checked as a folder."""
+    if isinstance(value, str) and value == "auto":
+        value = None if quick else default()
+        if value is None and not quick:
+            notes.append(skipped)
+        return value
+    return None if value is None else _check_dir(value, name)
+
+
 def run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, methods=METHODS, meshes="auto",
               dev_scenes="auto", seed: int = 0, priors=None, efem_settings=None, timeout=None,
               progress: bool = False, readme=None, pictures: bool = True) -> list:
@@ -301,20 +312,12 @@ def run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, m
             raise ValueError(f"The parameter `readme` must be a file with the markers {README_BEGIN} and "
                              f"{README_END}; {str(readme)!r} has none")
     notes = []
-    if isinstance(meshes, str) and meshes == "auto":
-        meshes = None if quick else default_meshes_dir()
-        if meshes is None and not quick:
-            notes.append(f"real-mesh scenes skipped: no mesh root (pass --meshes DIR, or set {DATA_ENV} to a folder "
-                         f"holding meshes/)")
-    elif meshes is not None:
-        meshes = _check_dir(meshes, "meshes")
-    if isinstance(dev_scenes, str) and dev_scenes == "auto":
-        dev_scenes = None if quick else default_dev_scenes_dir()
-        if dev_scenes is None and not quick:
-            notes.append(f"development scenes skipped: none given (pass --dev-scenes DIR, or set {DATA_ENV} to a "
-                         f"folder holding scenes/)")
-    elif dev_scenes is not None:
-        dev_scenes = _check_dir(dev_scenes, "dev_scenes")
+    meshes = _data_folder(meshes, "meshes", default_meshes_dir, quick, notes,
+                          f"real-mesh scenes skipped: no mesh root (pass --meshes DIR, or set {DATA_ENV} to a folder "
+                          f"holding meshes/)")
+    dev_scenes = _data_folder(dev_scenes, "dev_scenes", default_dev_scenes_dir, quick, notes,
+                              f"development scenes skipped: none given (pass --dev-scenes DIR, or set {DATA_ENV} to "
+                              f"a folder holding scenes/)")
     prior_specs = resolve_priors(priors)
     preset = dict(QUICK_EFEM) if quick else {}
     preset.update(efem_settings or {})

@@ -32,6 +32,7 @@ from typing import Iterable
 import numpy as np
 import trimesh
 
+from .._json import json_safe
 from .._parallel import default_threads
 from .._validate import as_rng, check_range, check_scalar
 from ..geometry.camera import DEFAULT_ELEVATION_RANGE, render_depth_views
@@ -199,17 +200,9 @@ def _read_meta(path: pathlib.Path):
         return None
 
 
-def _json_default(value):
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
-
-
 def _atomic_write_json(path: pathlib.Path, obj) -> None:
     with atomic_write(path, "w") as f:
-        f.write(json.dumps(obj, indent=1, sort_keys=True, default=_json_default))
+        f.write(json.dumps(json_safe(obj), indent=1, sort_keys=True))
 
 
 def _build_one(task: dict) -> dict:
@@ -260,7 +253,7 @@ def _build_one(task: dict) -> dict:
             views=np.concatenate(views) if views else np.zeros((0, 3), np.float32),
             view_offsets=offsets, view_eyes=eyes.astype(np.float32),
             normalize_transform=transform.astype(np.float64),
-            meta=np.array(json.dumps(meta, sort_keys=True, default=_json_default)))
+            meta=np.array(json.dumps(json_safe(meta), sort_keys=True)))
     return {"name": name, "status": "built", "file": task["file"], "source": task["source_label"],
             "source_hash": task["source_hash"], "sign_method": method, "view_points": counts,
             "usable": info.get("usable"), "seconds": round(time.perf_counter() - t0, 3),
