@@ -389,14 +389,14 @@ def test_support_plane_points_take_e_step_weight_only_if_plane_weight(prior, sce
 
 def test_gradient_band_changes_nothing_and_the_profile_counts_the_work(prior, scene):
     pts, nrm, _ = scene
-    seg = efem_np.segment(pts, nrm, priors=(prior,), preset=dict(FAST, gradient_band=False), seed=0)
-    band = efem_np.segment(pts, nrm, priors=(prior,), preset=dict(FAST, gradient_band=True), seed=0)
+    seg = efem_np.segment(pts, nrm, priors=(prior,), preset=dict(FAST, gradient_band=False, screen_cell=0), seed=0)
+    band = efem_np.segment(pts, nrm, priors=(prior,), preset=dict(FAST, gradient_band=True, screen_cell=0), seed=0)
     assert np.array_equal(band.masks, seg.masks)
     np.testing.assert_allclose(band.scores, seg.scores, rtol=1e-6)
     # the sphere's SDF is |q| - 0.5: beyond |q| = 1.2 no point is near any threshold, so cutting
     # the neighbourhoods there changes nothing either, while the decoder sees fewer points
-    cut = efem_np.segment(pts, nrm, priors=(prior,), preset=dict(FAST, gradient_band=True, neighbourhood_scale=1.2),
-                          seed=0)
+    cut = efem_np.segment(pts, nrm, priors=(prior,), seed=0,
+                          preset=dict(FAST, gradient_band=True, screen_cell=0, neighbourhood_scale=1.2))
     assert np.array_equal(cut.masks, seg.masks)
     np.testing.assert_allclose(cut.scores, seg.scores, rtol=1e-6)
     assert sum(p["queries"] for p in cut.step_profile) < 0.9 * sum(p["queries"] for p in seg.step_profile)
@@ -411,3 +411,26 @@ def test_gradient_band_changes_nothing_and_the_profile_counts_the_work(prior, sc
         assert plain["estep_s"] > 0 and plain["encode_s"] > 0
     assert sum(p["in_band"] for p in seg.step_profile) < 0.9 * sum(p["queries"] for p in seg.step_profile)
     assert seg.step_profile[0]["proposals"] == 60 + 3     # the random crops and one seed per sphere
+
+
+def test_screened_e_step_gives_the_full_result_from_fewer_decoder_rows(prior, scene):
+    pts, nrm, _ = scene
+    band = efem_np.segment(pts, nrm, priors=(prior,), preset=dict(FAST, gradient_band=True, screen_cell=0), seed=0)
+    # the sphere prior's SDF is the distance |q| - 0.5, which changes by at most 1 per unit
+    screened = efem_np.segment(pts, nrm, priors=(prior,), seed=0,
+                               preset=dict(FAST, gradient_band=True, screen_cell=0.1, screen_lipschitz=1.5))
+    assert np.array_equal(screened.masks, band.masks)
+    np.testing.assert_allclose(screened.scores, band.scores, rtol=1e-6)
+    for full, cut in zip(band.step_profile, screened.step_profile):
+        for key in ("step", "proposals", "queries", "in_band", "gradients", "weighted"):
+            assert full[key] == cut[key], key
+        assert full["evaluated"] == full["queries"] and full["lipschitz_seen"] == 0.0
+        assert 0 < cut["lipschitz_seen"] <= 1.0 + 1e-4
+    assert sum(p["evaluated"] for p in screened.step_profile) < 0.6 * sum(p["queries"] for p in band.step_profile)
+
+
+def test_screening_warns_when_the_prior_outruns_its_lipschitz_bound(prior, scene):
+    pts, nrm, _ = scene
+    with pytest.warns(RuntimeWarning, match="screen_lipschitz = 0.2"):
+        efem_np.segment(pts, nrm, priors=(prior,), seed=0,
+                        preset=dict(FAST, gradient_band=True, screen_cell=0.2, screen_lipschitz=0.2))

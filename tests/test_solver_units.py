@@ -6,7 +6,7 @@ from scipy.spatial.transform import Rotation
 from scipy.sparse import csr_matrix
 
 from efem_np.solver.config import SolverConfig, load_preset, parse_override, preset_names
-from efem_np.solver.estep import normal_angle, schedule, weights_from_errors
+from efem_np.solver.estep import normal_angle, schedule, screened_sdf_and_grad, weights_from_errors
 from efem_np.solver.joint import sample_joint
 from efem_np.solver.mstep import multinomial_rows, sample_independent
 from efem_np.solver.proposals import Pool, Ragged, Scene, init_pool
@@ -113,6 +113,67 @@ def test_anchor_plane_settings_are_checked_and_scale_with_the_scene():
         SolverConfig(anchor_planes=-1)
     with pytest.raises(ValueError, match="`anchor_plane_distance`: expected a length > 0"):
         SolverConfig(anchor_plane_distance=0.0)
+
+
+class _DistanceDecoder:
+    """A decoder whose SDF is the distance to a sphere of radius 0.5 about each latent's centre."""
+
+    rows = 0
+
+    def sdf(self, latent, x, offsets):
+        return self.sdf_and_grad(latent, x, offsets)[0]
+
+    def sdf_and_grad(self, latent, x, offsets, band=None):
+        own = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+        q = (x - latent.center[own]) / latent.scale[own, None]
+        r = np.linalg.norm(q, axis=1)
+        self.rows += len(x)
+        grad = q / r[:, None] / latent.scale[own, None]
+        if band is not None:
+            grad[np.abs(r - 0.5) > band] = np.nan
+        return (r - 0.5).astype(np.float32), grad.astype(np.float32)
+
+
+def test_screened_sdf_is_exact_near_the_surface_and_a_bound_elsewhere():
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(0)
+    x = np.c_[rng.uniform(-0.4, 0.4, size=(6000, 2)), np.full(6000, 0.1)].astype(np.float32)   # a table top
+    nbr = ragged([list(range(0, 3000)), list(range(3000, 6000))])
+    latent = SimpleNamespace(center=np.array([[0.0, 0, 0], [0.05, 0, 0]]), scale=np.array([0.2, 0.25]))
+    dec = _DistanceDecoder()
+    full, full_grad = dec.sdf_and_grad(latent, x, nbr.offsets, band=0.1)
+    dec.rows = 0
+    sdf, grad, evaluated, seen = screened_sdf_and_grad(dec, latent, x, nbr, 0.2, 1.2, 0.1, 0.1)
+    assert evaluated == dec.rows < 0.6 * len(x)
+    near = np.abs(full) <= 0.1
+    np.testing.assert_array_equal(sdf[near], full[near])
+    np.testing.assert_array_equal(grad[near], full_grad[near])
+    far = ~near
+    assert np.all(np.abs(sdf[far]) > 0.1) and np.all(np.abs(sdf[far]) <= np.abs(full[far]) + 1e-6)
+    assert np.all(np.sign(sdf[far]) == np.sign(full[far]))
+    assert 0.5 < seen <= 1.0 + 1e-5                     # a distance changes by at most 1 per unit
+    # a bound just above the limit stays above it in float32, where a threshold test reads it
+    q = (x - latent.center[nbr.owner()]) / latent.scale[nbr.owner(), None]
+    rep = np.unique(np.column_stack([nbr.owner(), np.floor(q / 0.2)]), axis=0, return_index=True, return_inverse=True)
+    first = rep[1][rep[2].reshape(-1)]
+    bound = (np.abs(full[first].astype(np.float64))
+             - 1.2 * np.linalg.norm(x.astype(np.float64) - x[first], axis=1) / latent.scale[nbr.owner()])
+    row = np.flatnonzero((bound > 0.2) & (bound.astype(np.float32) < bound))[0]
+    sdf_edge, *_ = screened_sdf_and_grad(dec, latent, x, nbr, 0.2, 1.2, bound[row] - 1e-12, None)
+    assert abs(float(sdf_edge[row])) > bound[row] - 1e-12
+    # a bound below the truth screens out points that are in the band: `seen` shows it
+    *_, seen_low = screened_sdf_and_grad(dec, latent, x, nbr, 0.2, 0.1, 0.1, 0.1)
+    assert seen_low > 0.1
+
+
+def test_screening_settings_are_checked_and_scale_with_the_scene():
+    with pytest.raises(ValueError, match="`screen_cell`: 0.01 needs gradient_band"):
+        SolverConfig(screen_cell=0.01)
+    with pytest.raises(ValueError, match="`screen_lipschitz`: expected a number > 0"):
+        SolverConfig(screen_lipschitz=0.0)
+    # canonical units: the same cubes whatever the scene's unit
+    assert SolverConfig(screen_cell=0.1, gradient_band=True).scaled(100.0).screen_cell == 0.1
 
 
 # -- M-step ----------------------------------------------------------------------------------------

@@ -13,7 +13,9 @@ cost of the authors' loop) until a trained prior ships.
 Prints per scene a markdown table of seconds per phase (prepare = validation and normals, init,
 mstep, encode, estep, removal, reject, accept, total), then a profile of every EM step (last
 repeat): proposals entering it, the decoder's queries (neighbourhood points), how many of them
-lie in the |sdf| band where the normal angle matters, how many got a gradient, how many carry a
+the decoder evaluated (all of them, or with ``screen_cell`` the cell representatives and the
+points it could not rule out), how many lie in the |sdf| band where the normal angle matters, how
+many got a gradient, how many carry a
 weight above e^-100 (within both thresholds), and the seconds of its encoder and E-step; then the
 points and the machine (cores, EFEM_NP_THREADS). ``--repeats`` reports the median.
 """
@@ -36,7 +38,7 @@ import efem_np  # noqa: E402
 from efem_np.solver.config import parse_override  # noqa: E402
 
 PHASES = ("prepare", "init", "mstep", "encode", "estep", "removal", "reject", "accept", "total")
-PROFILE = ("proposals", "queries", "in_band", "gradients", "weighted", "encode_s", "estep_s")
+PROFILE = ("proposals", "queries", "evaluated", "in_band", "gradients", "weighted", "encode_s", "estep_s")
 
 
 def step_table(profile) -> tuple[list[str], list[dict]]:
@@ -45,7 +47,7 @@ def step_table(profile) -> tuple[list[str], list[dict]]:
     for entry in profile:
         row = rows.setdefault((entry["episode"], entry["step"]), dict.fromkeys(PROFILE, 0))
         for key in PROFILE:
-            row[key] += entry[key]
+            row[key] += entry.get(key, 0)
     total = {key: sum(r[key] for r in rows.values()) for key in PROFILE}
     lines = ["| episode | step | " + " | ".join(PROFILE) + " | share in band | share weighted |",
              "|" + "---|" * (len(PROFILE) + 4)]

@@ -163,6 +163,21 @@ class SolverConfig:
         the largest SDF threshold this step pairs with a normal angle (the weight's ``sdf_th``,
         ``stationary_sdf_th``, and ``output_sdf_th`` in the last step). Elsewhere the weight is at
         most e^-100 when computed, and is set to 0; no angle is read there.
+    screen_cell : float
+        Speed, not in the authors' method (0: off; needs `gradient_band`): the decoder first runs
+        on one point per cube of this side (canonical units, in each proposal's frame) of every
+        neighbourhood, and computes a point's own SDF only where that representative's |sdf|, less
+        `screen_lipschitz` times their distance, is not beyond every threshold the step reads (the
+        `gradient_band` and the dedup thresholds). Elsewhere that difference is kept as the SDF's
+        magnitude, a lower bound of it. Where the bound holds this is exact: every weight, inlier,
+        score and mask is what the full evaluation gives, up to float32 rounding (a matrix
+        product's rounding depends on the rows it is computed with).
+    screen_lipschitz : float
+        How fast the prior's SDF may change per canonical unit for `screen_cell` (an exact
+        distance field changes by at most 1). No bound holds for a trained network by
+        construction, so the E-step checks it: each step reports the largest change per unit it
+        saw between a representative and a point evaluated exactly (``lipschitz_seen`` in the
+        step profile), and the solve warns when that exceeds this value.
     description : str
     """
 
@@ -220,6 +235,8 @@ class SolverConfig:
     plane_weight: bool = True
     neighbourhood_scale: float = 0.0
     gradient_band: bool = False
+    screen_cell: float = 0.0
+    screen_lipschitz: float = 4.0
     description: str = field(default="", compare=False)
 
     def __post_init__(self):
@@ -273,6 +290,11 @@ class SolverConfig:
         if isinstance(self.coarse_fraction, bool) or not isinstance(self.coarse_fraction, (int, float)) \
                 or not 0 < self.coarse_fraction <= 1:
             bad("coarse_fraction", f"expected a share in (0, 1], got {self.coarse_fraction!r}")
+        if self.screen_cell > 0 and not self.gradient_band:
+            bad("screen_cell", f"{self.screen_cell!r} needs gradient_band: true (a screened point's weight is 0, "
+                               f"as outside the band); set screen_cell to 0 for every gradient")
+        if not self.screen_lipschitz > 0:
+            bad("screen_lipschitz", f"expected a number > 0, got {self.screen_lipschitz!r}")
         if not self.confidence_coverage_th > 0:
             bad("confidence_coverage_th", f"expected > 0, got {self.confidence_coverage_th!r}")
         for key in ("mesh_resolution", "reject_mesh_resolution"):

@@ -15,6 +15,10 @@ For proposal k with latent Θ_k (docs/method.md §3.7):
 - inliers: neighbourhood points within both thresholds;
 - with ``gradient_band`` (not the authors'), the gradient only where |sdf| is small enough for
   the angle to matter (`gradient_band`): W = 0 elsewhere instead of at most e^-100;
+- with ``screen_cell`` (not the authors'), the decoder first runs on one representative point per
+  cube (canonical units) of each neighbourhood; a point whose representative's |sdf|, less a Lipschitz margin,
+  is beyond every threshold the step reads takes that bound instead of its own SDF (W = 0, as
+  outside the gradient band), and only the others are evaluated exactly (`screened_sdf_and_grad`);
 - S1: the share of the M-step's N_O samples (duplicates counted) with |sdf| < stationary_sdf_th
   and deg < stationary_angle_th; a sample outside the new neighbourhood counts as a failure.
 
@@ -31,7 +35,7 @@ import numpy as np
 from .config import SolverConfig
 from .proposals import Pool, Scene
 
-__all__ = ["schedule", "gradient_band", "e_step", "stationary_score"]
+__all__ = ["schedule", "gradient_band", "screened_sdf_and_grad", "e_step", "stationary_score"]
 
 OUT_OF_THRESHOLD = 100.0
 
@@ -89,6 +93,82 @@ def gradient_band(cfg: SolverConfig, step: int, last_step: int | None) -> float:
     return band
 
 
+def _groups(columns: np.ndarray):
+    """(first row of each distinct row of an (T, D) int64 array, group of every row)."""
+    low = columns.min(axis=0)
+    span = columns.max(axis=0) - low + 1
+    if np.sum(np.log2(span.astype(np.float64))) < 62:
+        key = np.zeros(len(columns), dtype=np.int64)
+        for d in range(columns.shape[1]):
+            key = key * span[d] + (columns[:, d] - low[d])
+        _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    else:   # no single int64 key holds them: compare the rows themselves
+        _, first, inverse = np.unique(columns, axis=0, return_index=True, return_inverse=True)
+    return first, inverse.reshape(-1)
+
+
+def screened_sdf_and_grad(decoder, latent, x, nbr, cell: float, lipschitz: float, limit: float,
+                          band: float | None):
+    """SDF and gradient of a packed neighbourhood, exact wherever |sdf| may be ≤ `limit`.
+
+    Each proposal's queries are grouped by the cube of side `cell` (canonical units, in the
+    proposal's frame) that holds them, and the first query of each cube is its representative. A
+    query whose representative has |sdf| − `lipschitz` · distance (canonical) above `limit` is not
+    evaluated: if the SDF changes by at most `lipschitz` per canonical unit, its |sdf| is at least
+    that bound, which it takes, with the representative's sign, and its gradient is NaN. Every
+    other query is evaluated exactly (gradient within `band`, as `Decoder.sdf_and_grad`). The
+    grouping only decides how much is saved: the bound uses each query's own distance.
+
+    Returns
+    -------
+    sdf : (T,) float32
+    grad : (T, 3) float32
+    evaluated : int
+        Decoder rows run (representatives and exact queries).
+    seen : float
+        The largest |sdf(x) − sdf(rep)| per canonical unit of distance over the exactly evaluated
+        queries other than representatives (0 if none): evidence for or against `lipschitz`.
+    """
+    owner = nbr.owner()
+    inv_scale = 1.0 / np.asarray(latent.scale, dtype=np.float32)
+    q = (x - np.asarray(latent.center, dtype=np.float32)[owner]) * inv_scale[owner, None]
+    ijk = np.floor(q / np.float32(cell)).astype(np.int64)
+    del q
+    first, inverse = _groups(np.column_stack([owner, ijk]))
+    rep = first[inverse]          # (T,) the representative row of every row
+    del inverse
+    rep_offsets = np.zeros(len(nbr) + 1, dtype=np.int64)
+    np.cumsum(np.bincount(owner[first], minlength=len(nbr)), out=rep_offsets[1:])
+    rep_sdf = np.empty(len(x), dtype=np.float32)
+    rep_sdf[first] = decoder.sdf(latent, x[first], rep_offsets)
+    rep_sdf = rep_sdf[rep]
+    # Float32 distances: the scene's points are float32, and the margin needs no more.
+    gap = x - x[rep]
+    dist = np.sqrt(np.einsum("ij,ij->i", gap, gap)) * inv_scale[owner]
+    del gap, rep
+    bound = np.abs(rep_sdf) - np.float32(lipschitz) * dist
+    exact = ~(bound > limit)   # NaN representatives are evaluated again, exactly
+    # A bound just above `limit` must stay above it in float32, or a threshold test would read it as in.
+    floor = np.float32(limit)
+    if floor <= limit:
+        floor = np.nextafter(floor, np.float32(np.inf))
+    sdf = np.copysign(np.maximum(bound, floor), rep_sdf)
+    del bound
+    grad = np.full((len(x), 3), np.nan, dtype=np.float32)
+    rows = np.flatnonzero(exact)
+    offsets = np.zeros(len(nbr) + 1, dtype=np.int64)
+    np.cumsum(np.bincount(owner[rows], minlength=len(nbr)), out=offsets[1:])
+    seen = 0.0
+    if len(rows):
+        sdf[rows], grad[rows] = decoder.sdf_and_grad(latent, x[rows], offsets, band=band)
+        apart = rows[dist[rows] > 0]
+        if len(apart):
+            with np.errstate(invalid="ignore"):
+                change = np.abs(sdf[apart].astype(np.float64) - rep_sdf[apart]) / dist[apart]
+            seen = float(np.nanmax(change, initial=0.0))
+    return sdf, grad, len(first) + len(rows), seen
+
+
 def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: SolverConfig, step: int,
            unavailable: np.ndarray | None = None, *, last_step: int | None = None,
            weightless: np.ndarray | None = None, stats: dict | None = None) -> Pool:
@@ -118,7 +198,14 @@ def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: So
     x = scene.points[nbr.index]
     limit = gradient_band(cfg, step, last_step)
     band = limit if cfg.gradient_band else None
-    if len(x):
+    evaluated, seen = len(x), 0.0
+    if len(x) and cfg.screen_cell > 0:
+        # Every threshold any later stage reads on this step's SDF: a point beyond all of them may
+        # be screened out, and its exact value would change nothing.
+        reads = max(limit, cfg.dedup_sdf_th, cfg.joint_dedup_sdf_th)
+        sdf, grad, evaluated, seen = screened_sdf_and_grad(prior.decoder, latent, x, nbr, cfg.screen_cell,
+                                                           cfg.screen_lipschitz, reads, band)
+    elif len(x):
         sdf, grad = prior.decoder.sdf_and_grad(latent, x, nbr.offsets, band=band)
     else:
         sdf, grad = np.zeros(0, np.float32), np.zeros((0, 3), np.float32)
@@ -130,7 +217,7 @@ def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: So
     if stats is not None:
         need = int(np.count_nonzero(np.abs(sdf) <= limit))
         stats.update(queries=len(x), in_band=need, gradients=len(x) if band is None else need,
-                     weighted=int(inlier.sum()))
+                     weighted=int(inlier.sum()), evaluated=evaluated, lipschitz_seen=seen)
     inliers = np.bincount(nbr.owner(), inlier, minlength=len(pool))
     if coarse:
         inliers = np.rint(inliers / cfg.coarse_fraction)

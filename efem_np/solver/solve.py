@@ -35,6 +35,7 @@ import contextlib
 import dataclasses
 import logging
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -79,7 +80,8 @@ class SolverResult:
     step_profile : list of dict
         One per E-step of one prior: ``episode``, ``step`` (global), ``prior`` (index),
         ``proposals`` (entering it), the decoder's work (``queries``, ``in_band``, ``gradients``,
-        ``weighted``; see `efem_np.solver.estep.e_step`) and ``encode_s``, ``estep_s`` (seconds).
+        ``weighted``, ``evaluated``, ``lipschitz_seen``; see `efem_np.solver.estep.e_step`) and
+        ``encode_s``, ``estep_s`` (seconds).
     """
 
     masks: list = field(default_factory=list)
@@ -136,7 +138,7 @@ def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_s
               profile=None, episode=0) -> Pool:
     """Encoder and E-step of one prior's pool; appends this step's work to `profile` (a list)."""
     stats = dict(episode=episode, step=step, prior=pool.prior_index, proposals=len(pool), queries=0, in_band=0,
-                 gradients=0, weighted=0, encode_s=0.0, estep_s=0.0)
+                 gradients=0, weighted=0, evaluated=0, lipschitz_seen=0.0, encode_s=0.0, estep_s=0.0)
     start = time.perf_counter()
     with timer("encode"):
         latent = encode_pool(prior, scene.points, samples)
@@ -335,6 +337,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
     finally:
         bar.close()
 
+    _check_screening(result.step_profile, priors, configs)
     result.masks = [a["mask"] for a in accepted]
     for name, key in (("scores", "score"), ("stationarity", "stationarity"), ("coverage", "coverage"),
                       ("scales", "scale")):
@@ -348,6 +351,17 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
     result.latents = [a["latent"] for a in accepted]
     result.timings = dict(timer.seconds)
     return result
+
+
+def _check_screening(profile, priors, configs) -> None:
+    """Warn where a screened E-step saw its prior's SDF change faster than its Lipschitz bound."""
+    for i, cfg in enumerate(configs):
+        seen = max((p["lipschitz_seen"] for p in profile if p["prior"] == i), default=0.0)
+        if cfg.screen_cell > 0 and seen > cfg.screen_lipschitz:
+            warnings.warn(f"prior {priors[i].name!r}: its SDF changed by {seen:.2f} per canonical unit between two "
+                          f"points of one screening cell, more than screen_lipschitz = {cfg.screen_lipschitz:g}; "
+                          f"screened points may have been left out of the band. Raise screen_lipschitz or set "
+                          f"screen_cell to 0", RuntimeWarning, stacklevel=3)
 
 
 def _shape_name(codebook: dict, j) -> str:
