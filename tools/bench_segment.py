@@ -12,12 +12,12 @@ cost of the authors' loop) until a trained prior ships.
 
 Prints per scene a markdown table of seconds per phase (prepare = validation and normals, init,
 mstep, encode, estep, removal, reject, accept, total), then a profile of every EM step (last
-repeat): proposals entering it, the decoder's queries (neighbourhood points), how many of them
-the decoder evaluated (all of them, or with ``screen_cell`` the cell representatives and the
-points it could not rule out), how many lie in the |sdf| band where the normal angle matters, how
-many got a gradient, how many carry a
-weight above e^-100 (within both thresholds), and the seconds of its encoder and E-step; then the
-points and the machine (cores, EFEM_NP_THREADS). ``--repeats`` reports the median.
+repeat): proposals entering it, the decoder's queries (neighbourhood points), how many rows the
+decoder evaluated (all the queries, or with ``screen_cell`` the cube representatives and the
+queries they could not rule out), how many queries lie in the |sdf| band where the normal angle
+matters, how many got a gradient, how many carry a weight above e^-100 (within both thresholds),
+and the seconds of its encoder and E-step; then the points and the machine (cores,
+EFEM_NP_THREADS). ``--repeats`` reports the median.
 """
 
 from __future__ import annotations

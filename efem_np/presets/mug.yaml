@@ -44,5 +44,5 @@ mesh_coarse: 32
 component_seeds: true        # not the authors': one extra proposal per object standing apart (solver/support.py)
 mask_completion: 0.3         # not the authors': masks grow over attached points this near the reconstruction
 gradient_band: true           # speed, same result: SDF gradients only where |sdf| is near enough for an angle to count
-screen_cell: 0.1             # speed, same result where the margin holds: the SDF only where a cube's representative
-screen_lipschitz: 4          #   cannot rule it out (4 per canonical unit; the prior's steepest seen on dev scenes: 2.6)
+screen_cell: 0.1             # speed, same result where the margin holds: a point's own SDF only where its
+screen_lipschitz: 4          #   cube's representative cannot rule it out (the README says how this bound was chosen)
