@@ -47,7 +47,7 @@ def step_table(profile) -> tuple[list[str], list[dict]]:
     for entry in profile:
         row = rows.setdefault((entry["episode"], entry["step"]), dict.fromkeys(PROFILE, 0))
         for key in PROFILE:
-            row[key] += entry.get(key, 0)
+            row[key] += entry[key]
     total = {key: sum(r[key] for r in rows.values()) for key in PROFILE}
     lines = ["| episode | step | " + " | ".join(PROFILE) + " | share in band | share weighted |",
              "|" + "---|" * (len(PROFILE) + 4)]

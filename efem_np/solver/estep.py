@@ -135,24 +135,19 @@ def screened_sdf_and_grad(decoder, latent, x, nbr, cell: float, lipschitz: float
     ijk = np.floor(q / np.float32(cell)).astype(np.int64)
     del q
     first, inverse = _groups(np.column_stack([owner, ijk]))
-    rep = first[inverse]          # (T,) the representative row of every row
-    del inverse
     rep_offsets = np.zeros(len(nbr) + 1, dtype=np.int64)
     np.cumsum(np.bincount(owner[first], minlength=len(nbr)), out=rep_offsets[1:])
-    rep_sdf = np.empty(len(x), dtype=np.float32)
-    rep_sdf[first] = decoder.sdf(latent, x[first], rep_offsets)
-    rep_sdf = rep_sdf[rep]
+    rep_sdf = np.asarray(decoder.sdf(latent, x[first], rep_offsets), dtype=np.float32)[inverse]
     # Float32 distances: the scene's points are float32, and the margin needs no more.
-    gap = x - x[rep]
+    gap = x - x[first[inverse]]
+    del inverse
     dist = np.sqrt(np.einsum("ij,ij->i", gap, gap)) * inv_scale[owner]
-    del gap, rep
+    del gap
+    # The bound is compared with `limit` in float32, the dtype it is kept in, so a screened value
+    # can never read as within a threshold later.
     bound = np.abs(rep_sdf) - np.float32(lipschitz) * dist
     exact = ~(bound > limit)   # NaN representatives are evaluated again, exactly
-    # A bound just above `limit` must stay above it in float32, or a threshold test would read it as in.
-    floor = np.float32(limit)
-    if floor <= limit:
-        floor = np.nextafter(floor, np.float32(np.inf))
-    sdf = np.copysign(np.maximum(bound, floor), rep_sdf)
+    sdf = np.copysign(bound, rep_sdf)
     del bound
     grad = np.full((len(x), 3), np.nan, dtype=np.float32)
     rows = np.flatnonzero(exact)
