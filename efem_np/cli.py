@@ -619,8 +619,8 @@ def _cmd_eval(args) -> int:
     for text in result["notes"]:
         _note(text)
     print(format_table(result))
-    summary = {"groups": [{k: g[k] for k in ("category", "setup", "scenes", "ap", "ap50", "ap25")}
-                          | {"classes": {n: {k: c[k] for k in ("ap", "ap50", "ap25", "n_gt", "n_pred")}
+    summary = {"groups": [{k: g[k] for k in ("category", "setup", "scenes", "ap", "ap50", "ap25", "masks")}
+                          | {"classes": {n: {k: c[k] for k in ("ap", "ap50", "ap25", "n_gt", "n_pred", "masks")}
                                          for n, c in g["classes"].items()}}
                           for g in result["groups"]],
                "mean": result["mean"]}

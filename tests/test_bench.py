@@ -81,6 +81,9 @@ def test_quick_suite_writes_a_table_and_json(quick):
     assert db["ap50"] > 0.5 and 0 <= db["ap"] <= db["ap50"] <= db["ap25"] <= 1
     assert db["median_seconds"] > 0 and db["peak_rss_mib"] > 10
     assert cells["DBSCAN"][4] == f"{db['ap']:.3f}" and cells["DBSCAN"][5] == f"{db['ap50']:.3f}"
+    m = db["masks"]
+    assert m["objects"] == 3 and 1 <= m["matched"] <= 3 and 0.5 < m["recall"] <= 1 and 0.5 < m["precision"] <= 1
+    assert cells["DBSCAN"][7] == f"{m['recall']:.2f} / {m['precision']:.2f} ({m['matched']}/3)"
 
     ef = _row(report, "efem")
     if HAS_MUG:

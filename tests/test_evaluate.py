@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from efem_np.evaluation import IOU_THRESHOLDS, average_precision, evaluate, evaluate_files, pair_files
+from efem_np.evaluation import IOU_THRESHOLDS, average_precision, evaluate, evaluate_files, format_table, pair_files
 from efem_np.io import write_result, write_scene
 
 N = 1000
@@ -69,6 +69,27 @@ def test_merge_of_a_large_and_a_small_object():
     assert r["ap50"] == pytest.approx(0.5)
     assert r["ap"] == pytest.approx(2.5 / 9)
     assert r["classes"]["mug"]["ap_per_iou"][0.75] == 0.0
+
+
+def test_mask_quality_of_each_object_by_hand():
+    # object 0 (0-199): best mask 0-150 + 200-250 (IoU 150/250, recall 0.75, precision 0.75) rather
+    # than the low-confidence 0-100 (IoU 0.5, recall 0.5, precision 1); object 1 (200-399): 200-400
+    # with 50 points of the other mask's overlap not counted twice; object 2 (400-599): nothing.
+    gt = _gt([200, 200, 200])
+    a = _mask(0, 150) | _mask(200, 250)
+    r = evaluate([gt], [_pred([a, _mask(0, 100), _mask(250, 400)], [0.9, 0.1, 0.5])])
+    q = r["classes"]["mug"]["mask_quality"]
+    assert q[0] == pytest.approx((0.6, 0.75, 0.75))
+    assert q[1] == pytest.approx((0.75, 0.75, 1.0))
+    assert q[2] == (0.0, 0.0, 0.0)
+    m = r["masks"]
+    assert (m["matched"], m["objects"]) == (2, 3)
+    assert (m["recall"], m["precision"], m["iou"]) == pytest.approx((0.75, 0.875, 0.675))
+
+
+def test_mask_quality_with_nothing_matched_is_nan():
+    r = evaluate([_gt([200])], [_pred(np.zeros((0, N)), [])])
+    assert (r["masks"]["matched"], r["masks"]["objects"]) == (0, 1) and math.isnan(r["masks"]["recall"])
 
 
 def test_duplicate_prediction():
@@ -189,6 +210,10 @@ def test_evaluate_files_pairs_by_name_and_groups_by_setup(tmp_path):
     by_setup = {g["setup"]: g for g in res["groups"]}
     assert by_setup["z"]["ap"] == 1.0 and by_setup["pile"]["ap25"] == pytest.approx(0.5)
     assert res["mean"]["ap50"] == pytest.approx(0.5)
+    # the merged mask has IoU 0.5 with each object: matched at 0.5 (the summary's >=), recall 1, precision 0.5
+    assert by_setup["pile"]["masks"] == pytest.approx({"matched": 2, "objects": 2, "recall": 1.0, "precision": 0.5,
+                                                       "iou": 0.5})
+    assert "| mug | pile | 1 | 0.000 | 0.000 | 0.500 | 1.00 / 0.50 (2/2) |" in format_table(res).splitlines()
 
 
 def test_missing_prediction_is_an_error(tmp_path):

@@ -15,6 +15,7 @@ import pathlib
 
 import numpy as np
 
+from ..evaluation.ap import format_masks
 from .suite import LABELS, SOURCES, BenchSet
 
 __all__ = ["PAPER_EFEM", "README_BEGIN", "README_END", "format_markdown", "paper_table", "update_readme",
@@ -72,7 +73,8 @@ def _header(report: dict) -> list:
     base = [r["import_rss_mib"] for r in report.get("scenes", []) if r.get("import_rss_mib") is not None]
     base = f", about {np.median(base):.0f} MiB of it before the method starts" if base else ""
     lines.append("AP is the mean over IoU 0.50:0.05:0.90 (ScanNet style), AP50 and AP25 at IoU 0.5 and 0.25. "
-                 "Seconds: median wall time of the method on one loaded scene. Peak MiB: the largest peak resident "
+                 "Mask recall / precision: medians over the objects whose best mask (highest IoU, whatever its "
+                 "confidence) has IoU 0.5 or more, with how many objects that is of all. Seconds: median wall time of the method on one loaded scene. Peak MiB: the largest peak resident "
                  "memory of the process that ran one scene (each scene runs in a fresh process; the figure "
                  f"includes Python and the libraries{base}).")
     return lines
@@ -141,18 +143,19 @@ def format_markdown(report: dict, *, title: bool = True) -> str:
         title = _TITLES[source]
         where = report["settings"].get("meshes" if source == "meshes" else "dev_scenes" if source == "dev" else "")
         lines += [f"### {title}" + (f" ({where})" if where else ""), "",
-                  "| set | scenes | objects | method | AP | AP50 | AP25 | s / scene | peak MiB | notes |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
+                  "| set | scenes | objects | method | AP | AP50 | AP25 | mask recall / precision | s / scene | peak MiB "
+                  "| notes |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in rows:
             objs = r.get("objects_per_scene")
             objs = "-" if not objs else (f"{objs[0]}" if objs[0] == objs[1] else f"{objs[0]}-{objs[1]}")
             if r["status"] in ("no prior", "no scenes"):
-                cells = [r["status"]] * 3 + ["-", "-"]
+                cells = [r["status"]] * 3 + ["-", "-", "-"]
             elif r["status"] == "failed":
-                cells = ["failed"] * 3 + ["-", "-"]
+                cells = ["failed"] * 3 + ["-", "-", "-"]
             else:
-                cells = [_num(r["ap"]), _num(r["ap50"]), _num(r["ap25"]), _secs(r["median_seconds"]),
-                         _num(r["peak_rss_mib"], "{:.0f}")]
+                cells = [_num(r["ap"]), _num(r["ap50"]), _num(r["ap25"]), format_masks(r.get("masks")),
+                         _secs(r["median_seconds"]), _num(r["peak_rss_mib"], "{:.0f}")]
             note = "; ".join(r["notes"]).replace("|", "/")
             lines.append(f"| {r['set']} | {r['scenes']} | {objs} | {r['label']} | " + " | ".join(cells)
                          + f" | {note} |")
@@ -160,7 +163,7 @@ def format_markdown(report: dict, *, title: bool = True) -> str:
             if mean["source"] == source and mean["sets"]:
                 of = "" if mean["sets"] == mean["of"] else f"over {mean['sets']} of {mean['of']} sets"
                 lines.append(f"| mean | | | {LABELS[mean['method']]} | {_num(mean['ap'])} | {_num(mean['ap50'])} | "
-                             f"{_num(mean['ap25'])} | | | {of} |")
+                             f"{_num(mean['ap25'])} | | | | {of} |")
         lines.append("")
     return "\n".join(lines + paper_table(report))
 

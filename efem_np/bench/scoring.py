@@ -53,7 +53,7 @@ def set_row(bset: BenchSet, method: str, label: str, scene_recs, method_recs, pr
     row = {"source": bset.source, "set": bset.name, "category": bset.category, "setup": bset.setup,
            "method": method, "label": label, "scenes": len(ok_scenes),
            "scenes_failed_to_generate": len(scene_recs) - len(ok_scenes),
-           "class_agnostic": bset.class_agnostic, "ap": None, "ap50": None, "ap25": None,
+           "class_agnostic": bset.class_agnostic, "ap": None, "ap50": None, "ap25": None, "masks": None,
            "median_seconds": None, "peak_rss_mib": None, "failed": 0, "errors": [], "notes": []}
     objs = [r["n_objects"] for r in ok_scenes]
     pts = [r["n_points"] for r in ok_scenes]
@@ -70,6 +70,7 @@ def set_row(bset: BenchSet, method: str, label: str, scene_recs, method_recs, pr
         return row
     ran = [m for s, m in zip(scene_recs, method_recs) if s.get("status") == "ok"]
     row.update({k: evaluation[k] for k in ("ap", "ap50", "ap25")})
+    row["masks"] = evaluation.get("masks")
     good = [m for m in ran if m.get("status") == "ok"]
     row["failed"] = len(ran) - len(good)
     row["errors"] = sorted({m.get("error", "?") for m in ran if m.get("status") != "ok"})

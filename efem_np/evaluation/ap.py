@@ -18,6 +18,11 @@
   small to count.
 - AP is ScanNet's precision-recall area: precision and recall at each distinct confidence, the
   point (recall 0, precision 1) appended, and ``sum(p_i * (r_{i-1} - r_{i+1}) / 2)``.
+- **Mask quality**, beside AP: each ground-truth instance's best prediction of its class (highest
+  IoU, whatever its confidence) gives its IoU, recall (share of the object covered) and precision
+  (share of the mask on the object); `mask_summary` takes their medians over the instances matched
+  at IoU 0.5. A mask that leaves out a handle shows in its recall, one that takes in the table in
+  its precision.
 - Per class, the matches of all scenes are pooled; the class APs are averaged with `nanmean` (a
   class without ground truth is NaN; with ground truth and no prediction, 0).
 
@@ -38,7 +43,8 @@ import math
 
 import numpy as np
 
-__all__ = ["IOU_THRESHOLDS", "MIN_REGION_SIZE", "average_precision", "precision_recall", "evaluate"]
+__all__ = ["IOU_THRESHOLDS", "MIN_REGION_SIZE", "average_precision", "precision_recall", "evaluate", "mask_summary",
+           "format_masks"]
 
 IOU_THRESHOLDS = np.arange(0.5, 0.95, 0.05)
 """The nine thresholds AP averages over (0.50 ... 0.90, as ``np.arange(0.5, 0.95, 0.05)``)."""
@@ -241,6 +247,56 @@ def _class_ap(scenes, th: float, min_region_size: int, curve: bool = False):
     return ap, {"precision": p, "recall": r, "thresholds": t}
 
 
+def _mask_quality(scenes, min_region_size: int) -> list:
+    """(IoU, recall, precision) of every counted ground-truth instance's best prediction of its class.
+
+    Best means highest IoU, whatever its confidence; an instance nothing overlaps gets zeros. This
+    says how whole and how clean the masks are, which AP mixes with the confidences' order.
+    """
+    out = []
+    for entry in scenes:
+        for gi, gn in entry["gt"]:
+            if gn < min_region_size:
+                continue
+            best = (0.0, 0.0, 0.0)
+            for _, pn, _, inter, _ in entry["pred"]:
+                hit = float(inter[gi])
+                if hit and hit / (gn + pn - hit) > best[0]:
+                    best = (hit / (gn + pn - hit), hit / gn, hit / pn)
+            out.append(best)
+    return out
+
+
+def mask_summary(quality, iou: float = 0.5) -> dict:
+    """Median recall, precision and IoU of the instances whose best prediction has IoU of at least `iou`.
+
+    Parameters
+    ----------
+    quality : list of (IoU, recall, precision)
+        One per ground-truth instance (``evaluate``'s ``mask_quality`` of a class, or several joined).
+    iou : float
+
+    Returns
+    -------
+    dict
+        ``matched`` and ``objects`` (counts), ``recall``, ``precision``, ``iou`` (medians over the
+        matched; NaN when none is).
+    """
+    q = np.asarray(quality, np.float64).reshape(-1, 3)
+    hit = q[q[:, 0] >= iou]
+    med = (lambda c: float(np.median(hit[:, c])) if len(hit) else math.nan)
+    return {"matched": int(len(hit)), "objects": int(len(q)), "recall": med(1), "precision": med(2), "iou": med(0)}
+
+
+def format_masks(summary) -> str:
+    """A `mask_summary` in one cell: "0.97 / 0.99 (13/16)", recall / precision (matched/objects)."""
+    if not summary or not summary.get("objects"):
+        return "-"
+    if not summary["matched"]:
+        return f"- (0/{summary['objects']})"
+    return f"{summary['recall']:.2f} / {summary['precision']:.2f} ({summary['matched']}/{summary['objects']})"
+
+
 def evaluate(gt_scenes, predictions, *, class_agnostic: bool = False,
              min_region_size: int = MIN_REGION_SIZE, curves: bool = False) -> dict:
     """AP, AP50 and AP25 of predictions against ground-truth scenes.
@@ -308,7 +364,9 @@ def evaluate(gt_scenes, predictions, *, class_agnostic: bool = False,
             ap25 = _class_ap(scenes, 0.25, min_region_size)
         classes[name] = {"ap": float(np.nanmean(per_iou)), "ap50": per_iou[0], "ap25": ap25,
                          "ap_per_iou": dict(zip([round(float(t), 2) for t in IOU_THRESHOLDS], per_iou)),
-                         "n_gt": int(n_gt), "n_pred": int(sum(len(e["pred"]) for e in scenes))}
+                         "n_gt": int(n_gt), "n_pred": int(sum(len(e["pred"]) for e in scenes)),
+                         "mask_quality": _mask_quality(scenes, min_region_size)}
+        classes[name]["masks"] = mask_summary(classes[name]["mask_quality"])
         if curves:
             classes[name]["pr"] = pr
 
@@ -316,5 +374,7 @@ def evaluate(gt_scenes, predictions, *, class_agnostic: bool = False,
         vals = [c[key] for c in classes.values()]
         return float(np.nanmean(vals)) if vals and not np.all(np.isnan(vals)) else math.nan
 
+    every = [q for c in classes.values() for q in c["mask_quality"]]
     return {"ap": mean("ap"), "ap50": mean("ap50"), "ap25": mean("ap25"), "classes": classes,
+            "masks": mask_summary(every),
             "scenes": len(gt_scenes), "class_agnostic": bool(class_agnostic), "notes": notes}

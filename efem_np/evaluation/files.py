@@ -15,7 +15,7 @@ import pathlib
 import numpy as np
 
 from ..families import family_covering
-from .ap import MIN_REGION_SIZE, evaluate
+from .ap import MIN_REGION_SIZE, evaluate, format_masks
 
 __all__ = ["pair_files", "evaluate_files", "format_table"]
 
@@ -215,13 +215,14 @@ def evaluate_files(gt, pred, *, class_agnostic: bool = False, min_region_size: i
 
 def format_table(result: dict) -> str:
     """A markdown table of `evaluate_files`'s result: one row per group (and per class of mixed groups)."""
-    lines = ["| category | setup | scenes | AP | AP50 | AP25 |", "|---|---|---|---|---|---|"]
+    lines = ["| category | setup | scenes | AP | AP50 | AP25 | mask recall / precision |", "|---|---|---|---|---|---|---|"]
     for g in result["groups"]:
         lines.append(f"| {g['category']} | {g['setup']} | {g['scenes']} | {g['ap']:.3f} | {g['ap50']:.3f} | "
-                     f"{g['ap25']:.3f} |")
+                     f"{g['ap25']:.3f} | {format_masks(g.get('masks'))} |")
         if len(g["classes"]) > 1:
             for name, c in g["classes"].items():
-                lines.append(f"| - {name} | | | {c['ap']:.3f} | {c['ap50']:.3f} | {c['ap25']:.3f} |")
+                lines.append(f"| - {name} | | | {c['ap']:.3f} | {c['ap50']:.3f} | {c['ap25']:.3f} | "
+                             f"{format_masks(c.get('masks'))} |")
     m = result["mean"]
-    lines.append(f"| mean | | | {m['ap']:.3f} | {m['ap50']:.3f} | {m['ap25']:.3f} |")
+    lines.append(f"| mean | | | {m['ap']:.3f} | {m['ap50']:.3f} | {m['ap25']:.3f} | |")
     return "\n".join(lines)
