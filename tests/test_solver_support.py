@@ -72,6 +72,30 @@ def test_components_off_the_support_plane_become_seed_crops():
         assert np.array_equal(seeded.support.row(10 + j), np.sort(c))
 
 
+def test_support_normal_angle_keeps_an_objects_base_off_the_table():
+    rng = np.random.default_rng(2)
+    walls = [cylinder_wall((-0.1, 0, 0), 0.04, 0.1), cylinder_wall((0.12, 0.05, 0), 0.04, 0.1)]
+    scene, labels = scene_of(table(rng), *walls)
+    radial = [np.c_[w[:, :2] - w[:, :2].mean(axis=0), np.zeros(len(w))] for w in walls]
+    normals = np.concatenate([np.tile(UP, (int((labels == -1).sum()), 1))] + [r / np.linalg.norm(r, axis=1, keepdims=True)
+                                                                             for r in radial])
+    scene = Scene(scene.points, normals.astype(np.float32))
+    base = (labels >= 0) & (scene.points[:, 2] <= 0.006)
+    assert base.sum() > 100
+    old = scene_support(scene, SolverConfig())
+    assert old.on_plane[base].all()                      # within the distance: on the table
+    cfg = SolverConfig(support_normal_angle=60.0)
+    new = scene_support(scene, cfg)
+    assert new.on_plane[labels == -1].all() and not new.on_plane[labels >= 0].any()
+    for k in (0, 1):                                     # each wall is one component, base included
+        assert len(np.unique(new.component[labels == k])) == 1
+    with pytest.raises(ValueError, match="`support_normal_angle`: expected degrees in"):
+        SolverConfig(support_normal_angle=0.0)
+    from efem_np.geometry import find_planes
+    with pytest.raises(ValueError, match="`normals` must have the shape of `points`"):
+        find_planes(scene.points, max_planes=1, distance=0.006, min_fraction=0, normals=normals[:10], max_angle=60)
+
+
 def mesh_of_cylinder(centre, radius, height):
     m = trimesh.creation.cylinder(radius=radius, height=height, sections=64)
     m.apply_translation([centre[0], centre[1], height / 2])

@@ -9,8 +9,12 @@ import numpy as np
 __all__ = ["find_planes"]
 
 
-def _refit_plane(points: np.ndarray, inliers: np.ndarray, distance: float, rounds: int = 3) -> np.ndarray:
+def _refit_plane(points: np.ndarray, inliers: np.ndarray, distance: float, rounds: int = 3,
+                 facing=None) -> np.ndarray:
     """Least-squares plane through RANSAC's inliers, and the points within `distance` of it.
+
+    `facing`, (normals, min |cos|): a point is on the plane only if its normal is also within
+    that angle of the plane's normal (either side).
 
     Open3D runs its RANSAC iterations on several threads drawing from one random stream, so even
     seeded, the best plane can change with thread timing; refitting to the inliers lands on the
@@ -22,7 +26,10 @@ def _refit_plane(points: np.ndarray, inliers: np.ndarray, distance: float, round
         q = points[inliers]
         c = q.mean(axis=0)
         normal = np.linalg.svd(q - c, full_matrices=False)[2][-1]
-        new = np.flatnonzero(np.abs((points - c) @ normal) <= distance)
+        near = np.abs((points - c) @ normal) <= distance
+        if facing is not None:
+            near &= np.abs(facing[0] @ normal) >= facing[1]
+        new = np.flatnonzero(near)
         if np.array_equal(new, inliers):
             break
         inliers = new
@@ -30,7 +37,8 @@ def _refit_plane(points: np.ndarray, inliers: np.ndarray, distance: float, round
 
 
 def find_planes(points, *, max_planes: int, distance: float, min_fraction: float, always_first: bool = False,
-                ransac_n: int = 3, iterations: int = 1000, seed: int = 0) -> np.ndarray:
+                ransac_n: int = 3, iterations: int = 1000, seed: int = 0, normals=None,
+                max_angle: float = 90.0) -> np.ndarray:
     """Which points lie on the scene's dominant planes.
 
     Parameters
@@ -49,6 +57,13 @@ def find_planes(points, *, max_planes: int, distance: float, min_fraction: float
         Open3D's ``segment_plane`` settings.
     seed : int
         Open3D's random seed (set globally, as Open3D has no other way).
+    normals : (N, 3) float, optional
+        Unit normals of the points; with `max_angle` under 90, a point within `distance` of a plane
+        lies on it only if its normal is within `max_angle` degrees of the plane's normal (either
+        way round). The side wall of a mug standing on a table is within a few millimetres of the
+        table's plane at its base, yet its normals lie in the plane, not along its normal.
+    max_angle : float
+        Degrees; 90 (the default) takes every point within `distance`.
 
     Returns
     -------
@@ -58,17 +73,31 @@ def find_planes(points, *, max_planes: int, distance: float, min_fraction: float
 
     pts = np.asarray(points, np.float64)
     n = len(pts)
+    facing = None
+    if normals is not None and max_angle < 90:
+        nrm = np.asarray(normals, np.float64)
+        if nrm.shape != pts.shape:
+            raise ValueError(f"The parameter `normals` must have the shape of `points` {pts.shape}; got {nrm.shape}")
+        facing = (nrm, float(np.cos(np.radians(max_angle))))
     on_plane = np.zeros(n, bool)
+    set_aside = np.zeros(n, bool)
     o3d.utility.random.seed(int(seed))
     for p in range(int(max_planes)):
-        idx = np.flatnonzero(~on_plane)
+        idx = np.flatnonzero(~on_plane & ~set_aside)
         if len(idx) < max(ransac_n, 3):
             break
         pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[idx]))
-        _, inliers = pcd.segment_plane(distance_threshold=float(distance), ransac_n=int(ransac_n),
-                                       num_iterations=int(iterations))
-        inliers = _refit_plane(pts[idx], np.asarray(inliers, np.int64), float(distance))
+        _, found = pcd.segment_plane(distance_threshold=float(distance), ransac_n=int(ransac_n),
+                                     num_iterations=int(iterations))
+        found = np.asarray(found, np.int64)
+        inliers = _refit_plane(pts[idx], found, float(distance),
+                               facing=None if facing is None else (facing[0][idx], facing[1]))
         if not (always_first and p == 0) and len(inliers) < min_fraction * n:
+            if facing is not None and len(found) >= min_fraction * n:
+                # a slab through objects (the walls of a row of mugs, cut across), not a surface
+                # facing its normal: keep looking, without these points
+                set_aside[idx[found]] = True
+                continue
             break
         on_plane[idx[inliers]] = True
     return on_plane

@@ -127,6 +127,11 @@ class SolverConfig:
         largest plane always (the table or floor), each further one (box walls, shelf boards) only
         if it holds `support_plane_fraction` of the scene; a point within
         `support_plane_distance` of one lies on it.
+    support_normal_angle : float
+        Degrees (90, the default: off): a point near a support plane lies on it only if its normal
+        is also within this angle of the plane's. The base of a mug or a chair's feet lie within
+        `support_plane_distance` of the table or floor, but their normals are not the plane's, so
+        they stay with the object for its component and its completed mask.
     component_link : float
         Two points off the support planes are connected when they are closer than this many median
         point spacings of the scene (the connected components of component seeds and mask completion).
@@ -229,6 +234,7 @@ class SolverConfig:
     support_planes: int = 6
     support_plane_distance: float = 0.006
     support_plane_fraction: float = 0.05
+    support_normal_angle: float = 90.0
     component_link: float = 2.5
     component_seeds: bool = False
     mask_completion: float = 0.0
@@ -285,6 +291,8 @@ class SolverConfig:
         for key in ("init_radius", "error_radius", "anchor_plane_distance", "support_plane_distance"):
             if not getattr(self, key) > 0:
                 bad(key, f"expected a length > 0 (m), got {getattr(self, key)!r}")
+        if not 0 < self.support_normal_angle <= 90:
+            bad("support_normal_angle", f"expected degrees in (0, 90], got {self.support_normal_angle!r}")
         if not self.component_link > 0:
             bad("component_link", f"expected a number of point spacings > 0, got {self.component_link!r}")
         if isinstance(self.coarse_fraction, bool) or not isinstance(self.coarse_fraction, (int, float)) \

@@ -65,7 +65,8 @@ def scene_support(scene: Scene, cfg: SolverConfig) -> SceneSupport:
     from ..geometry import find_planes, point_spacing
 
     on_plane = find_planes(scene.points, max_planes=cfg.support_planes, distance=cfg.support_plane_distance,
-                           min_fraction=cfg.support_plane_fraction, always_first=True)
+                           min_fraction=cfg.support_plane_fraction, always_first=True, normals=scene.normals,
+                           max_angle=cfg.support_normal_angle)
     link = cfg.component_link * point_spacing(scene.points)
     component = np.full(len(scene), -1, np.int64)
     off = np.flatnonzero(~on_plane)
