@@ -2,7 +2,9 @@
 
 For every ground-truth object, the output instance of highest IoU with it; an object is found when
 that IoU is at least 0.5, and the table gives the found objects' median IoU, recall (share of
-the object's points in the mask) and precision (share of the mask on the object). It also counts
+the object's points in the mask) and precision (share of the mask on the object), as
+`efem_np.evaluation.mask_summary` takes them (the benchmark's own tables show the same per class;
+this tool counts every instance, whatever its category, and adds the duplicates). It also counts
 duplicates: pairs of instances that share more than half of the smaller one's points, and objects
 that two or more instances each mostly lie on.
 
@@ -20,6 +22,7 @@ import pathlib
 import numpy as np
 
 from efem_np.fates import best_match
+from efem_np.evaluation import mask_summary
 from efem_np.io import read_result, read_scene
 
 
@@ -67,9 +70,9 @@ def main(argv=None) -> int:
             pairs, split, n = pairs + p, split + s, n + 1
         if not n:
             continue
-        found = np.array([m for m in matches if m[0] >= 0.5]).reshape(-1, 3)
-        med = [f"{np.median(found[:, c]):.3f}" if len(found) else "-" for c in range(3)]
-        print(f"| {source} | {name} | {n} | {len(found)} / {len(matches)} | {' | '.join(med)} | {pairs} | {split} |")
+        q = mask_summary(matches)
+        med = [f"{q[k]:.3f}" if q["matched"] else "-" for k in ("iou", "recall", "precision")]
+        print(f"| {source} | {name} | {n} | {q['matched']} / {q['objects']} | {' | '.join(med)} | {pairs} | {split} |")
     return 0
 
 
