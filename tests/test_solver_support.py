@@ -77,8 +77,8 @@ def test_support_normal_angle_keeps_an_objects_base_off_the_table():
     walls = [cylinder_wall((-0.1, 0, 0), 0.04, 0.1), cylinder_wall((0.12, 0.05, 0), 0.04, 0.1)]
     scene, labels = scene_of(table(rng), *walls)
     radial = [np.c_[w[:, :2] - w[:, :2].mean(axis=0), np.zeros(len(w))] for w in walls]
-    normals = np.concatenate([np.tile(UP, (int((labels == -1).sum()), 1))] + [r / np.linalg.norm(r, axis=1, keepdims=True)
-                                                                             for r in radial])
+    unit = [r / np.linalg.norm(r, axis=1, keepdims=True) for r in radial]
+    normals = np.concatenate([np.tile(UP, (int((labels == -1).sum()), 1))] + unit)
     scene = Scene(scene.points, normals.astype(np.float32))
     base = (labels >= 0) & (scene.points[:, 2] <= 0.006)
     assert base.sum() > 100

@@ -106,6 +106,33 @@ def test_find_planes_marks_floor_and_walls_not_objects():
     assert find_planes(ball, max_planes=2, distance=0.02, min_fraction=0.5, always_first=True).any()
 
 
+def test_find_planes_with_normals_passes_over_slabs_through_objects():
+    """A grid of 15 upright cylinders: a 12 mm horizontal slab through their walls holds more points
+    than a real board does, but its points face sideways. With normals the search sets each slab
+    aside and goes on to the board; without them the slabs are planes."""
+    from efem_np.geometry import find_planes
+
+    def cylinder(cx, cy, r=0.04, h=0.1, sp=0.004):
+        a, z = np.meshgrid(np.linspace(0, 2 * np.pi, int(2 * np.pi * r / sp), endpoint=False), np.arange(sp, h, sp),
+                           indexing="ij")
+        a, z = a.ravel(), z.ravel()
+        return np.c_[cx + r * np.cos(a), cy + r * np.sin(a), z], np.c_[np.cos(a), np.sin(a), np.zeros(a.size)]
+
+    gx, gy = np.meshgrid(np.arange(-0.3, 0.3, 0.004), np.arange(-0.3, 0.3, 0.004), indexing="ij")
+    floor = np.c_[gx.ravel(), gy.ravel(), np.zeros(gx.size)]
+    bx, by = np.meshgrid(np.arange(0.5, 0.62, 0.004), np.arange(-0.06, 0.06, 0.004), indexing="ij")
+    board = np.c_[bx.ravel(), by.ravel(), np.full(bx.size, 0.3)]
+    walls = [cylinder(x, y) for x in (-0.2, -0.1, 0, 0.1, 0.2) for y in (-0.15, 0, 0.15)]
+    pts = np.concatenate([floor, board] + [w[0] for w in walls])
+    normals = np.concatenate([np.tile([0.0, 0.0, 1.0], (len(floor) + len(board), 1))] + [w[1] for w in walls])
+    part = np.r_[np.zeros(len(floor)), np.ones(len(board)), np.full(len(pts) - len(floor) - len(board), 2)]
+    kw = dict(max_planes=12, distance=0.006, min_fraction=0.01, always_first=True, normals=normals)
+    plain = find_planes(pts, max_angle=90.0, **kw)
+    assert plain[part == 2].mean() > 0.5 and plain[part == 1].all()
+    facing = find_planes(pts, max_angle=60.0, **kw)
+    assert facing[part == 0].all() and facing[part == 1].all() and not facing[part == 2].any()
+
+
 def test_anchor_plane_settings_are_checked_and_scale_with_the_scene():
     cfg = SolverConfig(anchor_planes=4, anchor_plane_distance=0.02)
     assert cfg.scaled(1000.0).anchor_plane_distance == pytest.approx(20.0)

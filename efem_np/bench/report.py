@@ -74,7 +74,8 @@ def _header(report: dict) -> list:
     base = f", about {np.median(base):.0f} MiB of it before the method starts" if base else ""
     lines.append("AP is the mean over IoU 0.50:0.05:0.90 (ScanNet style), AP50 and AP25 at IoU 0.5 and 0.25. "
                  "Mask recall / precision: medians over the objects whose best mask (highest IoU, whatever its "
-                 "confidence) has IoU 0.5 or more, with how many objects that is of all. Seconds: median wall time of the method on one loaded scene. Peak MiB: the largest peak resident "
+                 "confidence) has IoU 0.5 or more, with how many objects that is of all. "
+                 "Seconds: median wall time of the method on one loaded scene. Peak MiB: the largest peak resident "
                  "memory of the process that ran one scene (each scene runs in a fresh process; the figure "
                  f"includes Python and the libraries{base}).")
     return lines
@@ -143,8 +144,8 @@ def format_markdown(report: dict, *, title: bool = True) -> str:
         title = _TITLES[source]
         where = report["settings"].get("meshes" if source == "meshes" else "dev_scenes" if source == "dev" else "")
         lines += [f"### {title}" + (f" ({where})" if where else ""), "",
-                  "| set | scenes | objects | method | AP | AP50 | AP25 | mask recall / precision | s / scene | peak MiB "
-                  "| notes |",
+                  "| set | scenes | objects | method | AP | AP50 | AP25 | mask recall / precision | s / scene "
+                  "| peak MiB | notes |",
                   "|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in rows:
             objs = r.get("objects_per_scene")

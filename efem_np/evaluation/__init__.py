@@ -7,7 +7,8 @@
 - `metrics`: distances between shapes (Chamfer-L1), for reconstruction quality.
 """
 
-from .ap import IOU_THRESHOLDS, MIN_REGION_SIZE, average_precision, evaluate, format_masks, mask_summary, precision_recall
+from .ap import (IOU_THRESHOLDS, MIN_REGION_SIZE, average_precision, evaluate, format_masks, mask_summary,
+                 precision_recall)
 from .baseline import DBSCANConfig, dbscan_segment, write_baseline_result
 from .files import evaluate_files, format_table, pair_files
 from .metrics import chamfer_l1

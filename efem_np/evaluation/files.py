@@ -215,7 +215,8 @@ def evaluate_files(gt, pred, *, class_agnostic: bool = False, min_region_size: i
 
 def format_table(result: dict) -> str:
     """A markdown table of `evaluate_files`'s result: one row per group (and per class of mixed groups)."""
-    lines = ["| category | setup | scenes | AP | AP50 | AP25 | mask recall / precision |", "|---|---|---|---|---|---|---|"]
+    lines = ["| category | setup | scenes | AP | AP50 | AP25 | mask recall / precision |",
+             "|---|---|---|---|---|---|---|"]
     for g in result["groups"]:
         lines.append(f"| {g['category']} | {g['setup']} | {g['scenes']} | {g['ap']:.3f} | {g['ap50']:.3f} | "
                      f"{g['ap25']:.3f} | {format_masks(g.get('masks'))} |")
