@@ -41,3 +41,6 @@ confidence_coverage_th: 0.4
 mesh_resolution: 128
 mesh_coarse: 32
 gradient_band: true           # speed, same result: SDF gradients only where |sdf| is near enough for an angle to count
+component_seeds: true        # not the authors': one extra proposal per object standing apart (solver/support.py)
+support_normal_angle: 60     # a support plane's points face along its normal: chair feet are not the floor
+mask_completion: 0.3         # not the authors': masks grow over attached points this near the reconstruction

@@ -1,4 +1,5 @@
-# Chairs in scanned rooms: the chair preset, with the initial proposals anchored off the dominant planes.
+# Chairs in scanned rooms: the chair preset as it was before its component seeds and mask completion,
+# with the initial proposals anchored off the dominant planes (the two were not measured together).
 # Walls and floor are most of a room scan; drawn uniformly, nearly all of the 100 anchors start on them.
 # Chosen on make-scenes --setup room (README, 'Chairs in a room').
 # Lengths marked (m) are metres; sdf thresholds are canonical units (fractions of the object size).
