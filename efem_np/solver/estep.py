@@ -33,7 +33,7 @@ import dataclasses
 import numpy as np
 
 from .config import SolverConfig
-from .proposals import Pool, Scene
+from .proposals import Pool, Ragged, Scene
 
 __all__ = ["schedule", "gradient_band", "screened_sdf_and_grad", "e_step", "stationary_score"]
 
@@ -108,7 +108,7 @@ def _groups(columns: np.ndarray):
 
 
 def screened_sdf_and_grad(decoder, latent, x, nbr, cell: float, lipschitz: float, limit: float,
-                          band: float | None):
+                          band: float | None, owner: np.ndarray | None = None):
     """SDF and gradient of a packed neighbourhood, exact wherever |sdf| may be ≤ `limit`.
 
     Each proposal's queries are grouped by the cube of side `cell` (canonical units, in the
@@ -117,7 +117,8 @@ def screened_sdf_and_grad(decoder, latent, x, nbr, cell: float, lipschitz: float
     evaluated: if the SDF changes by at most `lipschitz` per canonical unit, its |sdf| is at least
     that bound, which it takes, with the representative's sign, and its gradient is NaN. Every
     other query is evaluated exactly (gradient within `band`, as `Decoder.sdf_and_grad`). The
-    grouping only decides how much is saved: the bound uses each query's own distance.
+    grouping only decides how much is saved: the bound uses each query's own distance. `owner`
+    is ``nbr.owner()``, where the caller has it already.
 
     Returns
     -------
@@ -129,15 +130,14 @@ def screened_sdf_and_grad(decoder, latent, x, nbr, cell: float, lipschitz: float
         The largest |sdf(x) − sdf(rep)| per canonical unit of distance over the exactly evaluated
         queries other than representatives (0 if none): evidence for or against `lipschitz`.
     """
-    owner = nbr.owner()
+    owner = nbr.owner() if owner is None else owner
     inv_scale = 1.0 / np.asarray(latent.scale, dtype=np.float32)
     q = (x - np.asarray(latent.center, dtype=np.float32)[owner]) * inv_scale[owner, None]
     ijk = np.floor(q / np.float32(cell)).astype(np.int64)
     del q
     first, inverse = _groups(np.column_stack([owner, ijk]))
-    rep_offsets = np.zeros(len(nbr) + 1, dtype=np.int64)
-    np.cumsum(np.bincount(owner[first], minlength=len(nbr)), out=rep_offsets[1:])
-    rep_sdf = np.asarray(decoder.sdf(latent, x[first], rep_offsets), dtype=np.float32)[inverse]
+    rep_sdf = np.asarray(decoder.sdf(latent, x[first], Ragged.offsets_for(owner[first], len(nbr))),
+                         dtype=np.float32)[inverse]
     # Float32 distances: the scene's points are float32, and the margin needs no more.
     gap = x - x[first[inverse]]
     del inverse
@@ -151,11 +151,10 @@ def screened_sdf_and_grad(decoder, latent, x, nbr, cell: float, lipschitz: float
     del bound
     grad = np.full((len(x), 3), np.nan, dtype=np.float32)
     rows = np.flatnonzero(exact)
-    offsets = np.zeros(len(nbr) + 1, dtype=np.int64)
-    np.cumsum(np.bincount(owner[rows], minlength=len(nbr)), out=offsets[1:])
     seen = 0.0
     if len(rows):
-        sdf[rows], grad[rows] = decoder.sdf_and_grad(latent, x[rows], offsets, band=band)
+        sdf[rows], grad[rows] = decoder.sdf_and_grad(latent, x[rows], Ragged.offsets_for(owner[rows], len(nbr)),
+                                                     band=band)
         apart = rows[dist[rows] > 0]
         if len(apart):
             with np.errstate(invalid="ignore"):
@@ -193,13 +192,14 @@ def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: So
     x = scene.points[nbr.index]
     limit = gradient_band(cfg, step, last_step)
     band = limit if cfg.gradient_band else None
+    owner = nbr.owner()
     evaluated, seen = len(x), 0.0
     if len(x) and cfg.screen_cell > 0:
         # Every threshold any later stage reads on this step's SDF: a point beyond all of them may
         # be screened out, and its exact value would change nothing.
         reads = max(limit, cfg.dedup_sdf_th, cfg.joint_dedup_sdf_th)
         sdf, grad, evaluated, seen = screened_sdf_and_grad(prior.decoder, latent, x, nbr, cfg.screen_cell,
-                                                           cfg.screen_lipschitz, reads, band)
+                                                           cfg.screen_lipschitz, reads, band, owner=owner)
     elif len(x):
         sdf, grad = prior.decoder.sdf_and_grad(latent, x, nbr.offsets, band=band)
     else:
@@ -213,7 +213,7 @@ def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: So
         need = int(np.count_nonzero(np.abs(sdf) <= limit))
         stats.update(queries=len(x), in_band=need, gradients=len(x) if band is None else need,
                      weighted=int(inlier.sum()), evaluated=evaluated, lipschitz_seen=seen)
-    inliers = np.bincount(nbr.owner(), inlier, minlength=len(pool))
+    inliers = np.bincount(owner, inlier, minlength=len(pool))
     if coarse:
         inliers = np.rint(inliers / cfg.coarse_fraction)
     out = dataclasses.replace(pool, support=nbr, weight=w, latent=latent, samples=samples,

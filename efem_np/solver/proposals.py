@@ -54,6 +54,13 @@ class Ragged:
         return self.index[self.offsets[k]:self.offsets[k + 1]]
 
     @staticmethod
+    def offsets_for(owner: np.ndarray, n_rows: int) -> np.ndarray:
+        """(n_rows + 1,) CSR offsets of entries whose rows are `owner` (sorted by row)."""
+        offsets = np.zeros(n_rows + 1, dtype=np.int64)
+        np.cumsum(np.bincount(owner, minlength=n_rows), out=offsets[1:])
+        return offsets
+
+    @staticmethod
     def from_rows(owner: np.ndarray, index: np.ndarray, n_rows: int) -> tuple["Ragged", np.ndarray]:
         """Pack (owner, index) pairs in any order; returns the Ragged and the permutation applied."""
         owner = np.asarray(owner, dtype=np.int64)
@@ -63,10 +70,7 @@ class Ragged:
         low = int(index.min(initial=0))
         span = int(index.max(initial=low)) - low + 1
         order = np.argsort(owner * span + (index - low), kind="stable")
-        counts = np.bincount(owner, minlength=n_rows)
-        offsets = np.zeros(n_rows + 1, dtype=np.int64)
-        np.cumsum(counts, out=offsets[1:])
-        return Ragged(offsets, index[order]), order
+        return Ragged(Ragged.offsets_for(owner, n_rows), index[order]), order
 
     def take(self, rows) -> tuple["Ragged", np.ndarray]:
         """The sub-pool of `rows` (indices or a boolean mask) and the entries it keeps."""
