@@ -3,6 +3,8 @@
     python tools/bench_train.py                                  # mug, half and quarter widths
     python tools/bench_train.py --baseline /tmp/model_before.py  # also an older efem_np/train/model.py
     python tools/bench_train.py --json out.json --repeats 5
+    python tools/bench_train.py --widths 0.25 --compile          # also torch.compile'd, side by side
+    python tools/bench_train.py --widths 0.25 --category chair   # the authors' chair network (attention)
 
 One training iteration as `efem_np.train.loop` runs it: the batch (`make_sample` with augmentation
 v1 on analytic stand-in shapes), forward, the loss, backward, the two gradient-norm clips and the
@@ -75,9 +77,12 @@ def load_model_class(path: Path):
 
 
 class Runner:
-    def __init__(self, model_cls, cfg: NetworkConfig, batch: int, aug: AugmentConfig, shapes, seed=0):
+    def __init__(self, model_cls, cfg: NetworkConfig, batch: int, aug: AugmentConfig, shapes, seed=0,
+                 compiled: bool = False):
         torch.manual_seed(seed)
         self.model = model_cls(cfg)
+        # torch.compile wraps the same parameters, so Adam and the clips below act on them unchanged
+        self.forward = torch.compile(self.model, dynamic=False) if compiled else self.model
         self.opt = torch.optim.Adam(self.model.parameters(), lr=1e-4)
         self.batch, self.aug, self.shapes = batch, aug, shapes
         self.surfaces = [s["surface"] for s in shapes]
@@ -96,7 +101,7 @@ class Runner:
 
     def step(self, batch):
         pts, q, gt, noise = batch
-        out = self.model(pts, q, centroid_noise=noise)
+        out = self.forward(pts, q, centroid_noise=noise)
         uni, nss = sdf_loss_terms(out["sdf"], gt, self.aug.n_uniform)
         loss = 0.5 * uni + 0.5 * nss + 0.001 * (out["scale"] - 1).abs().mean() + 0.2 * out["center"].abs().sum(-1).mean()
         self.opt.zero_grad(set_to_none=True)
@@ -123,19 +128,27 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=os.cpu_count())
     ap.add_argument("--widths", default="1,0.5,0.25", help="width scales to time (1 = the authors' mug network)")
     ap.add_argument("--baseline", type=Path, help="an older efem_np/train/model.py to compare against")
+    ap.add_argument("--category", default="mug", help="whose network: mug (also kitchen) or chair (VN attention, "
+                    "N_O 1024)")
+    ap.add_argument("--compile", action="store_true", help="also time the current network under torch.compile "
+                    "(its warm-up iteration includes the compilation)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
 
     torch.set_num_threads(args.threads)
     shapes = [stand_in_shape(i) for i in range(8)]
-    versions = {"current": ShapePriorNet}
+    versions = {"current": (ShapePriorNet, False)}
     if args.baseline:
-        versions = {"baseline": load_model_class(args.baseline), **versions}
+        versions = {"baseline": (load_model_class(args.baseline), False), **versions}
+    if args.compile:
+        versions["compiled"] = (ShapePriorNet, True)
     rows = []
     for ws in [float(w) for w in args.widths.split(",")]:
-        cfg = network_for("mug", ws)
-        aug = AugmentConfig.for_category("mug", n_uniform=args.queries // 2, n_near=args.queries - args.queries // 2)
-        runners = {name: Runner(cls, cfg, args.batch, aug, shapes) for name, cls in versions.items()}
+        cfg = network_for(args.category, ws)
+        aug = AugmentConfig.for_category(args.category, n_uniform=args.queries // 2,
+                                         n_near=args.queries - args.queries // 2)
+        runners = {name: Runner(cls, cfg, args.batch, aug, shapes, compiled=compiled)
+                   for name, (cls, compiled) in versions.items()}
         for r in runners.values():  # warm-up (Numba compilation, allocator)
             r.timed()
         best = {name: [np.inf, np.inf] for name in runners}
@@ -152,7 +165,8 @@ def main(argv=None):
             print(f"width x{ws:<5g} {name:<9} feat {cfg.feat_dims[0]}..{cfg.feat_dims[-1]} c {cfg.c_dim} "
                   f"hidden {cfg.decoder_hidden}: data {d:.3f} s + step {s:.3f} s = {total:.3f} s/it "
                   f"-> {3600.0 / total:,.0f} it/h", flush=True)
-    meta = {"batch": args.batch, "queries": args.queries, "n_points": 512, "threads": args.threads,
+    meta = {"category": args.category, "batch": args.batch, "queries": args.queries, "n_points": aug.n_points,
+            "threads": args.threads,
             "cpu_count": os.cpu_count(), "platform": platform.platform(), "torch": torch.__version__,
             "load_avg": os.getloadavg() if hasattr(os, "getloadavg") else None}
     if args.json:
