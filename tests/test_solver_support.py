@@ -5,8 +5,8 @@ import pytest
 import trimesh
 
 from efem_np.solver.config import SolverConfig
-from efem_np.solver.proposals import Scene, init_pool
-from efem_np.solver.reject import _outside
+from efem_np.solver.proposals import Pool, Ragged, Scene, init_pool
+from efem_np.solver.reject import _outside, support_share
 from efem_np.solver.support import complete_masks, component_crops, scene_support
 
 UP = np.array([0.0, 0.0, 1.0])
@@ -133,6 +133,36 @@ def test_completion_takes_the_attached_handle_but_not_the_table_or_the_neighbour
     assert not np.isin(again[0]["mask"], np.flatnonzero(blocked)).any()
 
 
+def test_support_share_tells_a_fit_to_the_board_from_an_object_on_it():
+    rng = np.random.default_rng(2)
+    wall = cylinder_wall((0, 0, 0), 0.04, 0.1)
+    board = table(rng)
+    board = board[np.linalg.norm(board[:, :2], axis=1) > 0.04]         # the object hides what is under it
+    scene, labels = scene_of(board, wall)
+    wall_normals = np.c_[wall[:, :2], np.zeros(len(wall))] / 0.04       # the wall faces outwards
+    scene = Scene(scene.points, np.concatenate([np.tile(UP, (np.count_nonzero(labels == -1), 1)), wall_normals]),
+                  UP)
+    cfg = SolverConfig(support_normal_angle=60.0, support_share_th=0.3)
+    on_support = scene_support(scene, cfg).on_plane
+    r = np.linalg.norm(scene.points[:, :2].astype(np.float64), axis=1)
+    near = np.flatnonzero(r < 0.1)
+    # proposal 0 fits the object: its band is the wall, and the table within one band of its foot;
+    # proposal 1 fits a mug-sized patch of the table; proposal 2 has an empty band
+    sdf0 = np.where(labels[near] == 0, 0.0, np.where(r[near] < 0.045, 0.03, 1.0))
+    sdf1 = np.where(labels[near] == -1, 0.0, 1.0)
+    sdf2 = np.full(len(near), np.nan)
+    support = Ragged(np.array([0, 1, 2, 3]) * len(near), np.tile(near, 3))
+    pool = Pool(0, np.arange(3), support, np.ones(3 * len(near)), sdf=np.concatenate([sdf0, sdf1, sdf2]),
+                deg=np.zeros(3 * len(near)))
+    shares = [support_share(pool, k, on_support, cfg) for k in range(3)]
+    mask0 = near[sdf0 < cfg.output_sdf_th]
+    assert shares[0] == pytest.approx(on_support[mask0].mean()) and shares[0] < 0.15
+    assert shares[1] == pytest.approx(1.0) and shares[2] == 0.0
+    # the normal angle limits the mask too: with every angle over output_normal_th, nothing is in it
+    far = Pool(0, np.arange(3), support, np.ones(3 * len(near)), sdf=pool.sdf, deg=np.full(3 * len(near), 181.0))
+    assert support_share(far, 1, on_support, cfg) == 0.0
+
+
 def test_rejection_says_which_check_failed_and_by_how_much():
     assert _outside("radial", 0.05, (0.03, 0.08), " m") == ""
     assert _outside("radial", 0.092, (0.03, 0.08), " m") == "radial 0.092 m > 0.080"
@@ -144,6 +174,8 @@ def test_rejection_says_which_check_failed_and_by_how_much():
                                         ({"component_link": 0.0}, "`component_link`"),
                                         ({"mask_completion": -0.1}, "`mask_completion`"),
                                         ({"support_planes": -1}, "`support_planes`"),
+                                        ({"support_share_th": 1.5}, "`support_share_th`: expected a share"),
+                                        ({"support_share_th": -0.1}, "`support_share_th`"),
                                         ({"plane_weight": "no"}, "`plane_weight`: expected true or false")])
 def test_support_settings_are_checked(bad, match):
     with pytest.raises(ValueError, match=match):

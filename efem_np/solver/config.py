@@ -132,6 +132,13 @@ class SolverConfig:
         is also within this angle of the plane's. The base of a mug or a chair's feet lie within
         `support_plane_distance` of the table or floor, but their normals are not the plane's, so
         they stay with the object for its component and its completed mask.
+    support_share_th : float
+        Not in the authors' method (1, the default: off): the rejection stage rejects a proposal
+        when more than this share of its output mask (|sdf| < `output_sdf_th` on its
+        neighbourhood) lies on the support planes. An object's mask is the object, while a fit
+        to a shelf board or a box wall is mostly the board's points, and such fits can score as
+        high as a mug seen from one side. With `support_normal_angle` an object's own base is
+        not on a plane, so its mask holds few plane points.
     component_link : float
         Two points off the support planes are connected when they are closer than this many median
         point spacings of the scene (the connected components of component seeds and mask completion).
@@ -235,6 +242,7 @@ class SolverConfig:
     support_plane_distance: float = 0.006
     support_plane_fraction: float = 0.05
     support_normal_angle: float = 90.0
+    support_share_th: float = 1.0
     component_link: float = 2.5
     component_seeds: bool = False
     mask_completion: float = 0.0
@@ -293,6 +301,8 @@ class SolverConfig:
                 bad(key, f"expected a length > 0 (m), got {getattr(self, key)!r}")
         if not 0 < self.support_normal_angle <= 90:
             bad("support_normal_angle", f"expected degrees in (0, 90], got {self.support_normal_angle!r}")
+        if not self.support_share_th <= 1:
+            bad("support_share_th", f"expected a share in [0, 1] (1: off), got {self.support_share_th!r}")
         if not self.component_link > 0:
             bad("component_link", f"expected a number of point spacings > 0, got {self.component_link!r}")
         if isinstance(self.coarse_fraction, bool) or not isinstance(self.coarse_fraction, (int, float)) \

@@ -19,10 +19,12 @@ For each active proposal, on its latest latent:
    ``coverage_sdf_th`` (canonical units: world distance × s_db / s_obs) whose normal is within
    ``coverage_angle_th`` of the face normal. (The authors' ``acos`` is unclamped and may give NaN;
    here the cosine is clamped.)
-5. **Checks**: in the posed canonical frame (prior axes, metres, origin at the latent centre),
+5. **Support share** (with ``support_share_th`` < 1, not the authors'): the share of the
+   proposal's output mask that lies on the scene's support planes.
+6. **Checks**: in the posed canonical frame (prior axes, metres, origin at the latent centre),
    the largest radius about the up axis and the largest |height| must lie in ``scale_radial`` and
    ``scale_height``; the prior's up axis, posed, must make an angle within ``orientation_range``
-   with the scene's up.
+   with the scene's up; the support share must not exceed ``support_share_th``.
 
 The pose maps canonical (codebook) coordinates to the world: ``x_world = scale · R · x_can + t``
 with ``scale = s_obs / s_db``. ``bbox_extents`` are the full side lengths (m) of the mesh samples
@@ -42,7 +44,7 @@ from ..geometry.sampling import sample_surface
 from .config import SolverConfig
 from .proposals import Pool, Scene
 
-__all__ = ["proper_procrustes", "retrieve", "reject_pool"]
+__all__ = ["proper_procrustes", "retrieve", "reject_pool", "support_share"]
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -140,9 +142,22 @@ def _outside(name: str, value: float, bounds, unit: str) -> str:
     return ""
 
 
+def support_share(pool: Pool, k: int, on_support: np.ndarray, cfg: SolverConfig) -> float:
+    """The share of proposal `k`'s output mask (as the accept stage cuts it from the latest E-step)
+    that lies on the support planes; 0 for an empty mask."""
+    lo, hi = pool.support.offsets[k], pool.support.offsets[k + 1]
+    with np.errstate(invalid="ignore"):   # NaN where the E-step left a point unevaluated: outside
+        inside = (np.abs(pool.sdf[lo:hi]) < cfg.output_sdf_th) & (pool.deg[lo:hi] < cfg.output_normal_th)
+    mask = pool.support.index[lo:hi][inside]
+    return float(np.count_nonzero(on_support[mask])) / len(mask) if len(mask) else 0.0
+
+
 def reject_pool(scene: Scene, prior, codebook: dict, pool: Pool, cfg: SolverConfig,
-                rng: np.random.Generator) -> tuple[Pool, np.ndarray]:
+                rng: np.random.Generator, on_support: np.ndarray | None = None) -> tuple[Pool, np.ndarray]:
     """Meshes, poses and coverage of every proposal; returns (pool with ``extra``, keep mask).
+
+    `on_support` ((N,) bool, the scene's support-plane points) is needed when ``support_share_th``
+    is below 1, for the support-share check.
 
     ``extra`` gains ``mesh`` (list of trimesh), ``rotation`` (K, 3, 3), ``translation`` (K, 3),
     ``scale`` (K,), ``bbox_extents`` (K, 3), ``coverage`` (K,), ``db_score`` (K,),
@@ -186,6 +201,12 @@ def reject_pool(scene: Scene, prior, codebook: dict, pool: Pool, cfg: SolverConf
         failed = [_outside(name, value, bounds, unit) for name, value, bounds, unit in
                   (("radial", radial, cfg.scale_radial, " m"), ("height", height, cfg.scale_height, " m"),
                    ("tilt", tilt, cfg.orientation_range, " deg"))]
+        if cfg.support_share_th < 1 and pool.sdf is not None:
+            if on_support is None:
+                raise ValueError("reject_pool needs `on_support` when support_share_th < 1")
+            share = support_share(pool, i, on_support, cfg)
+            if share > cfg.support_share_th:
+                failed.append(f"mask on support planes {share:.2f} > {cfg.support_share_th:.2f}")
         extra["failed"][i] = ", ".join(f for f in failed if f)
         keep[i] = not extra["failed"][i]
     pool.extra = extra

@@ -7,7 +7,8 @@ For each episode:
 2. **phase 1**, ``phase1_steps`` steps per prior independently: M-step (Bernoulli + multinomial,
    encoder), E-step (neighbourhood SDF and normals → W, S1), removal of small proposals and of
    duplicates within the prior;
-3. rejection (mesh, pose, coverage, scale and orientation checks) if phase 1 ran;
+3. rejection (mesh, pose, coverage, scale and orientation checks; with ``support_share_th``, also
+   the share of the mask on the support planes) if phase 1 ran;
 4. **phase 2**, ``phase2_steps`` joint steps: one categorical over all priors' proposals per point,
    then per-proposal encoder and E-step, removal of small proposals, and duplicate + inclusion
    removal across all priors;
@@ -225,7 +226,8 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
             planes[key] = _off_planes(scene.points, c)
         anchors_from.append(planes[key])
     support = None   # one per scene: the first prior that uses it sets the plane and link settings
-    uses_support = [c.component_seeds or c.mask_completion > 0 or not c.plane_weight for c in configs]
+    uses_support = [c.component_seeds or c.mask_completion > 0 or not c.plane_weight or c.support_share_th < 1
+                    for c in configs]
     if any(uses_support):
         with timer("support"):
             support = scene_support(scene, configs[uses_support.index(True)])
@@ -272,7 +274,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
                 bar.set_postfix(active=sum(len(p) for p in pools))
             if ran1:
                 with timer("reject"):
-                    checked = _check(scene, priors, codebooks, pools, configs, rng)
+                    checked = _check(scene, priors, codebooks, pools, configs, rng, support)
                 notify("checks", episode=episode, step=p1 - 1, pools=list(checked))
                 pools = _drop_failed(checked)
                 notify("reject", episode=episode, step=p1 - 1, pools=list(pools))
@@ -299,7 +301,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
                 bar.set_postfix(active=sum(len(p) for p in pools))
             if ran2:
                 with timer("reject"):
-                    checked = _check(scene, priors, codebooks, pools, configs, rng)
+                    checked = _check(scene, priors, codebooks, pools, configs, rng, support)
                 notify("checks", episode=episode, step=last_step, pools=list(checked))
                 pools = _drop_failed(checked)
                 notify("reject", episode=episode, step=last_step, pools=list(pools))
@@ -369,9 +371,10 @@ def _shape_name(codebook: dict, j) -> str:
     return str(names[j]) if names is not None and 0 <= int(j) < len(names) else ""
 
 
-def _check(scene, priors, codebooks, pools, configs, rng):
+def _check(scene, priors, codebooks, pools, configs, rng, support=None):
     """Every pool with its rejection checks run (``extra``), nobody dropped yet."""
-    return [reject_pool(scene, priors[i], codebooks[i], pool, configs[i], rng)[0] if len(pool) else pool
+    on_support = None if support is None else support.on_plane
+    return [reject_pool(scene, priors[i], codebooks[i], pool, configs[i], rng, on_support)[0] if len(pool) else pool
             for i, pool in enumerate(pools)]
 
 
