@@ -6,7 +6,7 @@ import trimesh
 
 from efem_np.solver.config import SolverConfig
 from efem_np.solver.proposals import Pool, Ragged, Scene, init_pool
-from efem_np.solver.reject import _outside, support_share
+from efem_np.solver.reject import _outside, planar_share, support_share
 from efem_np.solver.support import complete_masks, component_crops, scene_support
 
 UP = np.array([0.0, 0.0, 1.0])
@@ -163,6 +163,24 @@ def test_support_share_tells_a_fit_to_the_board_from_an_object_on_it():
     assert support_share(far, 1, on_support, cfg) == 0.0
 
 
+def test_planar_share_tells_a_board_from_the_wall_of_a_mug():
+    rng = np.random.default_rng(3)
+    wall = cylinder_wall((0, 0, 0), 0.04, 0.1)
+    wall_normals = np.c_[wall[:, :2], np.zeros(len(wall))] / 0.04
+    panel = table(rng, half=0.05)[:, [2, 0, 1]] + [0.2, 0, 0.05]         # an upright board facing x
+    noisy = panel + rng.normal(0, 0.0015, panel.shape)                      # depth noise of a real sensor
+    pts = np.concatenate([wall, noisy]).astype(np.float32)
+    nrm = np.concatenate([wall_normals, np.tile([1.0, 0, 0], (len(panel), 1))]).astype(np.float32)
+    scene = Scene(pts, nrm, UP)
+    cfg = SolverConfig()
+    on_wall, on_panel = np.arange(len(wall)), np.arange(len(wall), len(pts))
+    assert planar_share(scene, on_wall, cfg) < 0.3
+    assert planar_share(scene, on_panel, cfg) > 0.95
+    # a board fit that took a sliver of the mug is still mostly the board
+    assert planar_share(scene, np.concatenate([on_panel, on_wall[:len(on_wall) // 10]]), cfg) > 0.8
+    assert planar_share(scene, on_wall[:2], cfg) == 0.0
+
+
 def test_rejection_says_which_check_failed_and_by_how_much():
     assert _outside("radial", 0.05, (0.03, 0.08), " m") == ""
     assert _outside("radial", 0.092, (0.03, 0.08), " m") == "radial 0.092 m > 0.080"
@@ -176,6 +194,7 @@ def test_rejection_says_which_check_failed_and_by_how_much():
                                         ({"support_planes": -1}, "`support_planes`"),
                                         ({"support_share_th": 1.5}, "`support_share_th`: expected a share"),
                                         ({"support_share_th": -0.1}, "`support_share_th`"),
+                                        ({"planar_share_th": 2}, "`planar_share_th`: expected a share"),
                                         ({"plane_weight": "no"}, "`plane_weight`: expected true or false")])
 def test_support_settings_are_checked(bad, match):
     with pytest.raises(ValueError, match=match):

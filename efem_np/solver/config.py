@@ -139,6 +139,13 @@ class SolverConfig:
         to a shelf board or a box wall is mostly the board's points, and such fits can score as
         high as a mug seen from one side. With `support_normal_angle` an object's own base is
         not on a plane, so its mask holds few plane points.
+    planar_share_th : float
+        Not in the authors' method (1, the default: off): the rejection stage rejects a proposal
+        when more than this share of its output mask lies on one plane, within
+        `support_plane_distance` of it and with normals within 30° of its normal
+        (`efem_np.solver.reject.planar_share`). It catches the fits to flat furniture that
+        `support_share_th` cannot: a shelf's side panel, too small to be one of the support
+        planes. A mug seen from one side has about a third of its mask on its largest such plane.
     component_link : float
         Two points off the support planes are connected when they are closer than this many median
         point spacings of the scene (the connected components of component seeds and mask completion).
@@ -243,6 +250,7 @@ class SolverConfig:
     support_plane_fraction: float = 0.05
     support_normal_angle: float = 90.0
     support_share_th: float = 1.0
+    planar_share_th: float = 1.0
     component_link: float = 2.5
     component_seeds: bool = False
     mask_completion: float = 0.0
@@ -301,8 +309,9 @@ class SolverConfig:
                 bad(key, f"expected a length > 0 (m), got {getattr(self, key)!r}")
         if not 0 < self.support_normal_angle <= 90:
             bad("support_normal_angle", f"expected degrees in (0, 90], got {self.support_normal_angle!r}")
-        if not self.support_share_th <= 1:
-            bad("support_share_th", f"expected a share in [0, 1] (1: off), got {self.support_share_th!r}")
+        for key in ("support_share_th", "planar_share_th"):
+            if not getattr(self, key) <= 1:
+                bad(key, f"expected a share in [0, 1] (1: off), got {getattr(self, key)!r}")
         if not self.component_link > 0:
             bad("component_link", f"expected a number of point spacings > 0, got {self.component_link!r}")
         if isinstance(self.coarse_fraction, bool) or not isinstance(self.coarse_fraction, (int, float)) \

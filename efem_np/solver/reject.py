@@ -19,12 +19,13 @@ For each active proposal, on its latest latent:
    ``coverage_sdf_th`` (canonical units: world distance × s_db / s_obs) whose normal is within
    ``coverage_angle_th`` of the face normal. (The authors' ``acos`` is unclamped and may give NaN;
    here the cosine is clamped.)
-5. **Support share** (with ``support_share_th`` < 1, not the authors'): the share of the
-   proposal's output mask that lies on the scene's support planes.
+5. **Support share** and **planar share** (with ``support_share_th`` or ``planar_share_th``
+   below 1; neither is the authors'): the share of the proposal's output mask that lies on the
+   scene's support planes, and the share that lies on the mask's own largest plane.
 6. **Checks**: in the posed canonical frame (prior axes, metres, origin at the latent centre),
    the largest radius about the up axis and the largest |height| must lie in ``scale_radial`` and
    ``scale_height``; the prior's up axis, posed, must make an angle within ``orientation_range``
-   with the scene's up; the support share must not exceed ``support_share_th``.
+   with the scene's up; the two shares must not exceed their thresholds.
 
 The pose maps canonical (codebook) coordinates to the world: ``x_world = scale · R · x_can + t``
 with ``scale = s_obs / s_db``. ``bbox_extents`` are the full side lengths (m) of the mesh samples
@@ -44,7 +45,7 @@ from ..geometry.sampling import sample_surface
 from .config import SolverConfig
 from .proposals import Pool, Scene
 
-__all__ = ["proper_procrustes", "retrieve", "reject_pool", "support_share"]
+__all__ = ["proper_procrustes", "retrieve", "reject_pool", "output_mask", "support_share", "planar_share"]
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -142,14 +143,35 @@ def _outside(name: str, value: float, bounds, unit: str) -> str:
     return ""
 
 
-def support_share(pool: Pool, k: int, on_support: np.ndarray, cfg: SolverConfig) -> float:
-    """The share of proposal `k`'s output mask (as the accept stage cuts it from the latest E-step)
-    that lies on the support planes; 0 for an empty mask."""
+PLANAR_ANGLE = 30.0
+"""Degrees: a point of a mask lies on its plane only if its normal is this close to the plane's. A
+board's normals agree to within the sensor's noise, while a mug's wall turns through every angle."""
+
+
+def output_mask(pool: Pool, k: int, cfg: SolverConfig) -> np.ndarray:
+    """Scene indices of proposal `k`'s output mask, as the accept stage cuts it from the latest E-step."""
     lo, hi = pool.support.offsets[k], pool.support.offsets[k + 1]
     with np.errstate(invalid="ignore"):   # NaN where the E-step left a point unevaluated: outside
         inside = (np.abs(pool.sdf[lo:hi]) < cfg.output_sdf_th) & (pool.deg[lo:hi] < cfg.output_normal_th)
-    mask = pool.support.index[lo:hi][inside]
+    return pool.support.index[lo:hi][inside]
+
+
+def support_share(pool: Pool, k: int, on_support: np.ndarray, cfg: SolverConfig) -> float:
+    """The share of proposal `k`'s output mask that lies on the support planes; 0 for an empty mask."""
+    mask = output_mask(pool, k, cfg)
     return float(np.count_nonzero(on_support[mask])) / len(mask) if len(mask) else 0.0
+
+
+def planar_share(scene: Scene, mask: np.ndarray, cfg: SolverConfig) -> float:
+    """The share of the points `mask` (scene indices) on their own largest plane: within
+    ``support_plane_distance`` of it, their normals within `PLANAR_ANGLE` of its normal."""
+    from ..geometry import find_planes
+
+    if len(mask) < 3:
+        return 0.0
+    on = find_planes(scene.points[mask], max_planes=1, distance=cfg.support_plane_distance, min_fraction=0.0,
+                     always_first=True, normals=scene.normals[mask], max_angle=PLANAR_ANGLE)
+    return float(np.count_nonzero(on)) / len(mask)
 
 
 def reject_pool(scene: Scene, prior, codebook: dict, pool: Pool, cfg: SolverConfig,
@@ -207,6 +229,10 @@ def reject_pool(scene: Scene, prior, codebook: dict, pool: Pool, cfg: SolverConf
             share = support_share(pool, i, on_support, cfg)
             if share > cfg.support_share_th:
                 failed.append(f"mask on support planes {share:.2f} > {cfg.support_share_th:.2f}")
+        if cfg.planar_share_th < 1 and pool.sdf is not None:
+            share = planar_share(scene, output_mask(pool, i, cfg), cfg)
+            if share > cfg.planar_share_th:
+                failed.append(f"mask on one plane {share:.2f} > {cfg.planar_share_th:.2f}")
         extra["failed"][i] = ", ".join(f for f in failed if f)
         keep[i] = not extra["failed"][i]
     pool.extra = extra
