@@ -133,15 +133,15 @@ class SolverConfig:
         `support_plane_distance` of the table or floor, but their normals are not the plane's, so
         they stay with the object for its component and its completed mask.
     support_share_th : float
-        Not in the authors' method (1, the default: off): the rejection stage rejects a proposal
-        when more than this share of its output mask (|sdf| < `output_sdf_th` on its
-        neighbourhood) lies on the support planes. An object's mask is the object, while a fit
+        Not in the authors' method (1, the default: off): the last rejection stage of an episode
+        rejects a proposal when more than this share of its output mask (|sdf| < `output_sdf_th`
+        on its neighbourhood) lies on the support planes. An object's mask is the object, while a fit
         to a shelf board or a box wall is mostly the board's points, and such fits can score as
         high as a mug seen from one side. With `support_normal_angle` an object's own base is
         not on a plane, so its mask holds few plane points.
     planar_share_th : float
-        Not in the authors' method (1, the default: off): the rejection stage rejects a proposal
-        when more than this share of its output mask lies on one plane, within
+        Not in the authors' method (1, the default: off): the last rejection stage rejects a
+        proposal when more than this share of its output mask lies on one plane, within
         `support_plane_distance` of it and with normals within 30° of its normal
         (`efem_np.solver.reject.planar_share`). It catches the fits to flat furniture that
         `support_share_th` cannot: a shelf's side panel, too small to be one of the support

@@ -21,7 +21,8 @@ For each active proposal, on its latest latent:
    here the cosine is clamped.)
 5. **Support share** and **planar share** (with ``support_share_th`` or ``planar_share_th``
    below 1; neither is the authors'): the share of the proposal's output mask that lies on the
-   scene's support planes, and the share that lies on the mask's own largest plane.
+   scene's support planes, and the share that lies on the mask's own largest plane (at the last
+   rejection stage of an episode only).
 6. **Checks**: in the posed canonical frame (prior axes, metres, origin at the latent centre),
    the largest radius about the up axis and the largest |height| must lie in ``scale_radial`` and
    ``scale_height``; the prior's up axis, posed, must make an angle within ``orientation_range``
@@ -175,11 +176,14 @@ def planar_share(scene: Scene, mask: np.ndarray, cfg: SolverConfig) -> float:
 
 
 def reject_pool(scene: Scene, prior, codebook: dict, pool: Pool, cfg: SolverConfig,
-                rng: np.random.Generator, on_support: np.ndarray | None = None) -> tuple[Pool, np.ndarray]:
+                rng: np.random.Generator, on_support: np.ndarray | None = None,
+                final: bool = True) -> tuple[Pool, np.ndarray]:
     """Meshes, poses and coverage of every proposal; returns (pool with ``extra``, keep mask).
 
     `on_support` ((N,) bool, the scene's support-plane points) is needed when ``support_share_th``
-    is below 1, for the support-share check.
+    is below 1, for the support-share check. The two share checks judge the output mask, so they
+    run only where `final` is True (the solve's last rejection stage): after phase 1 a proposal's
+    mask can still hold a ring of table or a piece of a neighbouring wall that phase 2 would shed.
 
     ``extra`` gains ``mesh`` (list of trimesh), ``rotation`` (K, 3, 3), ``translation`` (K, 3),
     ``scale`` (K,), ``bbox_extents`` (K, 3), ``coverage`` (K,), ``db_score`` (K,),
@@ -223,13 +227,13 @@ def reject_pool(scene: Scene, prior, codebook: dict, pool: Pool, cfg: SolverConf
         failed = [_outside(name, value, bounds, unit) for name, value, bounds, unit in
                   (("radial", radial, cfg.scale_radial, " m"), ("height", height, cfg.scale_height, " m"),
                    ("tilt", tilt, cfg.orientation_range, " deg"))]
-        if cfg.support_share_th < 1 and pool.sdf is not None:
+        if final and cfg.support_share_th < 1 and pool.sdf is not None:
             if on_support is None:
                 raise ValueError("reject_pool needs `on_support` when support_share_th < 1")
             share = support_share(pool, i, on_support, cfg)
             if share > cfg.support_share_th:
                 failed.append(f"mask on support planes {share:.2f} > {cfg.support_share_th:.2f}")
-        if cfg.planar_share_th < 1 and pool.sdf is not None:
+        if final and cfg.planar_share_th < 1 and pool.sdf is not None:
             share = planar_share(scene, output_mask(pool, i, cfg), cfg)
             if share > cfg.planar_share_th:
                 failed.append(f"mask on one plane {share:.2f} > {cfg.planar_share_th:.2f}")

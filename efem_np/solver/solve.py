@@ -7,12 +7,13 @@ For each episode:
 2. **phase 1**, ``phase1_steps`` steps per prior independently: M-step (Bernoulli + multinomial,
    encoder), E-step (neighbourhood SDF and normals → W, S1), removal of small proposals and of
    duplicates within the prior;
-3. rejection (mesh, pose, coverage, scale and orientation checks; with ``support_share_th``, also
-   the share of the mask on the support planes) if phase 1 ran;
+3. rejection (mesh, pose, coverage, scale and orientation checks) if phase 1 ran;
 4. **phase 2**, ``phase2_steps`` joint steps: one categorical over all priors' proposals per point,
    then per-proposal encoder and E-step, removal of small proposals, and duplicate + inclusion
    removal across all priors;
 5. rejection again if phase 2 ran (it recomputes meshes, poses and coverage at the final state);
+   the last rejection of an episode also checks each mask's share on the support planes
+   (``support_share_th``) and on one plane of its own (``planar_share_th``);
 6. every surviving proposal is an instance: output mask |sdf| < ``output_sdf_th`` (and normal
    angle < ``output_normal_th``) on its neighbourhood, confidence C = S1 · min(S2, δ_C) / δ_C;
 7. an instance whose reconstructed surface mostly lies on a more confident one's is one object
@@ -274,7 +275,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
                 bar.set_postfix(active=sum(len(p) for p in pools))
             if ran1:
                 with timer("reject"):
-                    checked = _check(scene, priors, codebooks, pools, configs, rng, support)
+                    checked = _check(scene, priors, codebooks, pools, configs, rng, support, final=p2 == 0)
                 notify("checks", episode=episode, step=p1 - 1, pools=list(checked))
                 pools = _drop_failed(checked)
                 notify("reject", episode=episode, step=p1 - 1, pools=list(pools))
@@ -371,11 +372,12 @@ def _shape_name(codebook: dict, j) -> str:
     return str(names[j]) if names is not None and 0 <= int(j) < len(names) else ""
 
 
-def _check(scene, priors, codebooks, pools, configs, rng, support=None):
-    """Every pool with its rejection checks run (``extra``), nobody dropped yet."""
+def _check(scene, priors, codebooks, pools, configs, rng, support=None, final=True):
+    """Every pool with its rejection checks run (``extra``), nobody dropped yet; `final`: the last
+    rejection stage of the episode, where the mask checks run too."""
     on_support = None if support is None else support.on_plane
-    return [reject_pool(scene, priors[i], codebooks[i], pool, configs[i], rng, on_support)[0] if len(pool) else pool
-            for i, pool in enumerate(pools)]
+    return [reject_pool(scene, priors[i], codebooks[i], pool, configs[i], rng, on_support, final)[0]
+            if len(pool) else pool for i, pool in enumerate(pools)]
 
 
 def _drop_failed(pools):
