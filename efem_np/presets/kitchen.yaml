@@ -42,6 +42,7 @@ mesh_resolution: 128
 mesh_coarse: 32
 component_seeds: true        # not the authors': one extra proposal per object standing apart (solver/support.py)
 support_normal_angle: 60     # a support plane's points face along its normal: an object's base is not the table
+planar_share_th: 0.6         # not the authors': a fit whose mask lies mostly on one plane (a shelf board or side panel) is rejected
 mask_completion: 0.3         # not the authors': masks grow over attached points this near the reconstruction
 gradient_band: true           # speed, same result: SDF gradients only where |sdf| is near enough for an angle to count
 screen_cell: 0.05            # speed, same result where the margin holds: a point's own SDF only where its
