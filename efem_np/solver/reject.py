@@ -46,7 +46,7 @@ from ..geometry.sampling import sample_surface
 from .config import SolverConfig
 from .proposals import Pool, Scene
 
-__all__ = ["proper_procrustes", "retrieve", "reject_pool", "output_mask", "support_share", "planar_share"]
+__all__ = ["proper_procrustes", "retrieve", "reject_pool", "output_band", "output_mask", "support_share", "planar_share"]
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -149,12 +149,17 @@ PLANAR_ANGLE = 30.0
 board's normals agree to within the sensor's noise, while a mug's wall turns through every angle."""
 
 
+def output_band(pool: Pool, cfg: SolverConfig, entries=slice(None)) -> np.ndarray:
+    """Which support entries (all, or the slice `entries`) the latest E-step puts in the output mask:
+    |sdf| < ``output_sdf_th`` and normal angle < ``output_normal_th``."""
+    with np.errstate(invalid="ignore"):   # NaN where the E-step left a point unevaluated: outside
+        return (np.abs(pool.sdf[entries]) < cfg.output_sdf_th) & (pool.deg[entries] < cfg.output_normal_th)
+
+
 def output_mask(pool: Pool, k: int, cfg: SolverConfig) -> np.ndarray:
     """Scene indices of proposal `k`'s output mask, as the accept stage cuts it from the latest E-step."""
-    lo, hi = pool.support.offsets[k], pool.support.offsets[k + 1]
-    with np.errstate(invalid="ignore"):   # NaN where the E-step left a point unevaluated: outside
-        inside = (np.abs(pool.sdf[lo:hi]) < cfg.output_sdf_th) & (pool.deg[lo:hi] < cfg.output_normal_th)
-    return pool.support.index[lo:hi][inside]
+    rows = slice(pool.support.offsets[k], pool.support.offsets[k + 1])
+    return pool.support.index[rows][output_band(pool, cfg, rows)]
 
 
 def support_share(pool: Pool, k: int, on_support: np.ndarray, cfg: SolverConfig) -> float:

@@ -48,7 +48,7 @@ from .estep import e_step
 from .joint import sample_joint
 from .mstep import encode_pool, sample_independent
 from .proposals import Pool, Scene, init_pool
-from .reject import prepare_codebook, reject_pool
+from .reject import output_band, prepare_codebook, reject_pool
 from .removal import duplicate_keep, inclusion_keep, mask_matrix, remove_small, surface_overlap_keep
 from .support import complete_masks, component_crops, scene_support
 
@@ -315,8 +315,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
                         continue
                     cfg = configs[pool.prior_index]
                     own = pool.support.owner()
-                    with np.errstate(invalid="ignore"):
-                        inside = (np.abs(pool.sdf) < cfg.output_sdf_th) & (pool.deg < cfg.output_normal_th)
+                    inside = output_band(pool, cfg)
                     confidence = _confidence(pool, cfg)
                     for k in range(len(pool)):
                         candidates.append(dict(id=int(pool.ids[k]), mask=pool.support.index[inside & (own == k)],
