@@ -352,15 +352,40 @@ def test_component_seeds_alone_find_objects_that_stand_apart(prior, scene):
     assert len(none) == 0
 
 
-def test_mask_completion_only_adds_points_of_the_object(prior, scene):
-    pts, nrm, inst = scene
-    plain = efem_np.segment(pts, nrm, priors=(prior,), preset=dict(FAST, mask_completion=0.0), seed=0)
-    grown = efem_np.segment(pts, nrm, priors=(prior,), preset=dict(FAST, mask_completion=0.3), seed=0)
-    assert np.array_equal(plain.scores, grown.scores)
+@pytest.fixture(scope="module")
+def scene_with_a_bar():
+    """The three spheres, the first with a square bar 1.2 cm thick sticking out 5 cm at its
+    equator: attached to it, but beyond its output band, as a handle beyond a reconstruction."""
+    pts, nrm, inst = sphere_scene(THREE_SPHERES)
+    cx, cy, cz = THREE_SPHERES[0]
+    gx, gy, gz = np.meshgrid(np.arange(0.052, 0.101, 0.004), np.arange(-0.006, 0.0061, 0.004),
+                             np.arange(-0.006, 0.0061, 0.004), indexing="ij")
+    bar = np.c_[cx + gx.ravel(), cy + gy.ravel(), cz + gz.ravel()]
+    return (np.concatenate([pts, bar]).astype(np.float32),
+            np.concatenate([nrm, np.tile([1.0, 0.0, 0.0], (len(bar), 1))]).astype(np.float32),
+            np.concatenate([inst, np.zeros(len(bar), np.int32)]), np.r_[np.zeros(len(pts), bool), np.ones(len(bar), bool)])
+
+
+@pytest.mark.parametrize("grow", [{"mask_completion": 0.3}, {"adopt_component_share": 0.5}])
+def test_mask_completion_and_adoption_only_add_points_of_the_object(prior, scene_with_a_bar, grow):
+    pts, nrm, inst, bar = scene_with_a_bar
+    off = dict(FAST, mask_completion=0.0, adopt_component_share=1.0)
+    plain = efem_np.segment(pts, nrm, priors=(prior,), preset=off, seed=0)
+    grown = efem_np.segment(pts, nrm, priors=(prior,), preset=dict(off, **grow), seed=0)
+    assert np.array_equal(plain.scores, grown.scores) and len(plain) == 3
+    first = [k for k, m in enumerate(plain.masks) if np.bincount(inst[m][inst[m] >= 0]).argmax() == 0]
+    assert len(first) == 1 and plain.masks[first[0]][bar].mean() < 0.2
     for a, b in zip(plain.masks, grown.masks):
         assert not (a & ~b).any()                                  # nothing is taken away
         g = np.bincount(inst[a][inst[a] >= 0]).argmax()
         assert np.all(inst[b & ~a] == g)                           # what is added is the same sphere's
+    # completion reaches 3 cm (0.3 canonical units of a 10 cm sphere) from the surface, adoption all of the bar
+    reach = np.linalg.norm(pts[bar] - np.asarray(THREE_SPHERES[0]), axis=1) - 0.05
+    took = grown.masks[first[0]][bar]
+    if "mask_completion" in grow:
+        assert took[reach < 0.025].all() and not took[reach > 0.035].any()
+    else:
+        assert took.all()
 
 
 @pytest.mark.parametrize("plane_weight", [True, False])

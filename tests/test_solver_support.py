@@ -7,7 +7,7 @@ import trimesh
 from efem_np.solver.config import SolverConfig
 from efem_np.solver.proposals import Pool, Ragged, Scene, init_pool
 from efem_np.solver.reject import _outside, planar_share, support_share
-from efem_np.solver.support import complete_masks, component_crops, scene_support
+from efem_np.solver.support import adopt_components, complete_masks, component_crops, scene_support
 
 UP = np.array([0.0, 0.0, 1.0])
 
@@ -133,6 +133,35 @@ def test_completion_takes_the_attached_handle_but_not_the_table_or_the_neighbour
     assert not np.isin(again[0]["mask"], np.flatnonzero(blocked)).any()
 
 
+def test_adoption_takes_the_rest_of_an_object_standing_apart_and_nothing_of_a_shared_one():
+    rng = np.random.default_rng(2)
+    apart = cylinder_wall((-0.15, 0, 0), 0.04, 0.1)
+    left, right = cylinder_wall((0.1, 0, 0), 0.04, 0.1), cylinder_wall((0.18, 0, 0), 0.04, 0.1)  # touching
+    scene, labels = scene_of(table(rng), apart, left, right)
+    cfg = SolverConfig(adopt_component_share=0.5, error_radius=0.15)
+    support = scene_support(scene, cfg)
+    mine = lambda k: np.flatnonzero((labels == k) & ~support.on_plane)   # noqa: E731
+    # the first mask holds the lower 70 % of the mug standing apart, as an undersized fit would
+    low = mine(0)[scene.points[mine(0), 2] < 0.07]
+    candidates = [dict(mask=low.copy(), score=0.2, prior_index=0),
+                  dict(mask=mine(1)[:int(0.8 * len(mine(1)))].copy(), score=0.9, prior_index=0),
+                  dict(mask=mine(2)[:50].copy(), score=0.1, prior_index=0)]
+    adopt_components(scene, support, candidates, [cfg], np.zeros(len(scene), bool))
+    assert np.array_equal(candidates[0]["mask"], mine(0))
+    # the touching pair is one component that two instances hold: neither takes the rest
+    assert len(candidates[1]["mask"]) == int(0.8 * len(mine(1))) and len(candidates[2]["mask"]) == 50
+    # not more than the share, a blocked point, a component too wide for error_radius, or off: no change
+    for share, blocked, radius in ((0.75, None, 0.15), (0.5, mine(0)[-1:], 0.15), (0.5, None, 0.05),
+                                   (1.0, None, 0.15)):
+        again = [dict(mask=low.copy(), score=0.2, prior_index=0)]
+        stop = np.zeros(len(scene), bool)
+        if blocked is not None:
+            stop[blocked] = True
+        adopt_components(scene, support, again, [cfg.replace(adopt_component_share=share, error_radius=radius)],
+                         stop)
+        assert np.array_equal(again[0]["mask"], low), (share, blocked, radius)
+
+
 def test_support_share_tells_a_fit_to_the_board_from_an_object_on_it():
     rng = np.random.default_rng(2)
     wall = cylinder_wall((0, 0, 0), 0.04, 0.1)
@@ -195,6 +224,7 @@ def test_rejection_says_which_check_failed_and_by_how_much():
                                         ({"support_share_th": 1.5}, "`support_share_th`: expected a share"),
                                         ({"support_share_th": -0.1}, "`support_share_th`"),
                                         ({"planar_share_th": 2}, "`planar_share_th`: expected a share"),
+                                        ({"adopt_component_share": 1.2}, "`adopt_component_share`: expected"),
                                         ({"plane_weight": "no"}, "`plane_weight`: expected true or false")])
 def test_support_settings_are_checked(bad, match):
     with pytest.raises(ValueError, match=match):

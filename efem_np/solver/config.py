@@ -162,6 +162,13 @@ class SolverConfig:
         reconstructed surface, off the support planes and outside every other instance's mask.
         The prior's reconstruction misses thin parts (a handle), whose points then fall outside
         the |sdf| band of the output mask, yet they hang on to the object's points.
+    adopt_component_share : float
+        Not in the authors' method (1, the default: off): after mask completion, an output mask
+        that holds more than this share of a connected component off the support planes takes the
+        whole component, when no other instance's mask holds any of it and the component fits in
+        the E-step neighbourhood of its centroid (the size test of `component_seeds`). A fit that
+        found most of an object standing apart but reconstructs it too small or tilted leaves the
+        rest of the object beyond `mask_completion`'s band.
     plane_weight : bool
         Not in the authors' method (True: theirs): whether points on the support planes take E-step
         weight. With False they take none: no M-step draws them, so the encoder only ever sees
@@ -254,6 +261,7 @@ class SolverConfig:
     component_link: float = 2.5
     component_seeds: bool = False
     mask_completion: float = 0.0
+    adopt_component_share: float = 1.0
     plane_weight: bool = True
     neighbourhood_scale: float = 0.0
     gradient_band: bool = False
@@ -309,7 +317,7 @@ class SolverConfig:
                 bad(key, f"expected a length > 0 (m), got {getattr(self, key)!r}")
         if not 0 < self.support_normal_angle <= 90:
             bad("support_normal_angle", f"expected degrees in (0, 90], got {self.support_normal_angle!r}")
-        for key in ("support_share_th", "planar_share_th"):
+        for key in ("support_share_th", "planar_share_th", "adopt_component_share"):
             if not getattr(self, key) <= 1:
                 bad(key, f"expected a share in [0, 1] (1: off), got {getattr(self, key)!r}")
         if not self.component_link > 0:

@@ -19,7 +19,8 @@ For each episode:
 7. an instance whose reconstructed surface mostly lies on a more confident one's is one object
    fitted twice: it is dropped and its mask joins the other's (`efem_np.solver.removal`);
 8. with ``mask_completion``, each mask grows over the points attached to it near its
-   reconstruction (`efem_np.solver.support`);
+   reconstruction, and with ``adopt_component_share`` it takes the whole of a connected
+   component it mostly holds alone (`efem_np.solver.support`);
 9. the instances are accepted: their points become unavailable to later episodes.
 
 With ``component_seeds``, step 1 also starts one proposal on each connected component off the
@@ -50,7 +51,7 @@ from .mstep import encode_pool, sample_independent
 from .proposals import Pool, Scene, init_pool
 from .reject import output_band, prepare_codebook, reject_pool
 from .removal import duplicate_keep, inclusion_keep, mask_matrix, remove_small, surface_overlap_keep
-from .support import complete_masks, component_crops, scene_support
+from .support import adopt_components, complete_masks, component_crops, scene_support
 
 __all__ = ["SolverResult", "solve"]
 
@@ -227,8 +228,8 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
             planes[key] = _off_planes(scene.points, c)
         anchors_from.append(planes[key])
     support = None   # one per scene: the first prior that uses it sets the plane and link settings
-    uses_support = [c.component_seeds or c.mask_completion > 0 or not c.plane_weight or c.support_share_th < 1
-                    for c in configs]
+    uses_support = [c.component_seeds or c.mask_completion > 0 or c.adopt_component_share < 1
+                    or not c.plane_weight or c.support_share_th < 1 for c in configs]
     if any(uses_support):
         with timer("support"):
             support = scene_support(scene, configs[uses_support.index(True)])
@@ -332,6 +333,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
                 candidates = _merge_one_surface(candidates, joint)
                 if support is not None:
                     complete_masks(scene, support, candidates, configs, assigned)
+                    adopt_components(scene, support, candidates, configs, assigned)
                 for c in candidates:
                     accepted.append(c)
                     assigned[c["mask"]] = True

@@ -1,7 +1,9 @@
-"""The scene's support planes and what hangs together off them: component seeds and mask completion.
+"""The scene's support planes and what hangs together off them: component seeds, mask completion and
+component adoption.
 
-Neither is in the authors' method; both are switches of `SolverConfig` (``component_seeds``,
-``mask_completion``), and both start from the same two facts about a scene, computed once:
+None is in the authors' method; all are switches of `SolverConfig` (``component_seeds``,
+``mask_completion``, ``adopt_component_share``), and all start from the same two facts about a
+scene, computed once:
 
 - the **support planes** (`efem_np.geometry.find_planes`: the largest plane, then further ones that
   hold ``support_plane_fraction`` of the scene), whose points belong to no object;
@@ -19,6 +21,13 @@ are connected to it and lie within ``mask_completion`` (canonical units, times t
 scale) of its reconstructed surface, never onto the support planes, another instance's mask or an
 earlier instance's growth. A prior that reconstructs a mug without its handle leaves the handle's
 points outside the |sdf| band of the output mask; they are still attached to the mug.
+
+**Component adoption** then gives a mask the whole of a component it already holds more than
+``adopt_component_share`` of, when no other instance holds any of it and it could be one object
+(the size test of component seeds). A fit that explains most of an object standing apart has found
+that object; where its reconstruction is off (too small, tilted) the rest of the object lies beyond
+any band about the surface, yet the component says where the object ends. Touching objects share a
+component, and as soon as a second instance holds part of it nothing is adopted.
 """
 
 from __future__ import annotations
@@ -30,7 +39,7 @@ import numpy as np
 from .config import SolverConfig
 from .proposals import Scene
 
-__all__ = ["SceneSupport", "scene_support", "component_crops", "complete_masks"]
+__all__ = ["SceneSupport", "scene_support", "component_crops", "complete_masks", "adopt_components"]
 
 
 @dataclass
@@ -91,10 +100,15 @@ def component_crops(scene: Scene, support: SceneSupport, available: np.ndarray, 
         if count < cfg.min_proposal_size:
             continue
         members = idx[start:start + count]
-        pts = scene.points[members].astype(np.float64)
-        if np.sqrt(((pts - pts.mean(axis=0)) ** 2).sum(axis=1)).max() < cfg.error_radius:
+        if _fits_neighbourhood(scene.points[members], cfg.error_radius):
             crops.append(members)
     return crops
+
+
+def _fits_neighbourhood(points: np.ndarray, radius: float) -> bool:
+    """Whether every point lies closer than `radius` to their centroid: a component that may be one object."""
+    pts = np.asarray(points, np.float64)
+    return bool(np.sqrt(((pts - pts.mean(axis=0)) ** 2).sum(axis=1)).max() < radius)
 
 
 def complete_masks(scene: Scene, support: SceneSupport, candidates: list, configs, blocked: np.ndarray) -> None:
@@ -140,3 +154,42 @@ def complete_masks(scene: Scene, support: SceneSupport, candidates: list, config
         grown = region[np.isin(labels, touching)]
         c["mask"] = grown
         taken[grown] = True
+
+
+def adopt_components(scene: Scene, support: SceneSupport, candidates: list, configs, blocked: np.ndarray) -> None:
+    """Give every candidate's ``mask``, most confident first, the components it mostly holds (in
+    place; see the module docstring).
+
+    A component is adopted by candidate j when more than its prior's ``adopt_component_share`` of
+    the component's points are in j's mask, none is in another candidate's mask or in `blocked`
+    (earlier episodes' instances), and it fits in the E-step neighbourhood (``error_radius``) of
+    its centroid. `candidates`, `configs` and `blocked` are as for `complete_masks`.
+    """
+    shares = [configs[c["prior_index"]].adopt_component_share for c in candidates]
+    if not candidates or min(shares) >= 1:
+        return
+    holder = np.full(len(scene), -1, np.int64)   # the one candidate holding a point; -2: several or blocked
+    for j, c in enumerate(candidates):
+        m = c["mask"]
+        holder[m] = np.where(holder[m] == -1, j, -2)
+    holder[blocked] = -2
+    idx = np.flatnonzero(support.component >= 0)
+    idx = idx[np.argsort(support.component[idx], kind="stable")]
+    ids, starts, counts = np.unique(support.component[idx], return_index=True, return_counts=True)
+    members_of = {int(i): idx[s:s + n] for i, s, n in zip(ids, starts, counts)}
+    for j in np.argsort([-c["score"] for c in candidates], kind="stable"):
+        c = candidates[j]
+        if shares[j] >= 1 or not len(c["mask"]):
+            continue
+        radius = configs[c["prior_index"]].error_radius
+        touched = np.unique(support.component[c["mask"]])
+        for cid in touched[touched >= 0]:
+            members = members_of[int(cid)]
+            h = holder[members]
+            if np.any((h != -1) & (h != j)) or not np.count_nonzero(h == j) > shares[j] * len(members):
+                continue
+            if not _fits_neighbourhood(scene.points[members], radius):
+                continue
+            new = members[h == -1]
+            c["mask"] = np.union1d(c["mask"], new)
+            holder[new] = j
