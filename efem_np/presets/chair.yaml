@@ -44,3 +44,4 @@ gradient_band: true           # speed, same result: SDF gradients only where |sd
 component_seeds: true        # not the authors': one extra proposal per object standing apart (solver/support.py)
 support_normal_angle: 60     # a support plane's points face along its normal: chair feet are not the floor
 mask_completion: 0.3         # not the authors': masks grow over attached points this near the reconstruction
+adopt_component_share: 0.5   # not the authors': a mask holding most of a component no other instance touches takes all of it
