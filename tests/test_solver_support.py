@@ -225,6 +225,7 @@ def test_rejection_says_which_check_failed_and_by_how_much():
                                         ({"support_share_th": -0.1}, "`support_share_th`"),
                                         ({"planar_share_th": 2}, "`planar_share_th`: expected a share"),
                                         ({"adopt_component_share": 1.2}, "`adopt_component_share`: expected"),
+                                        ({"support_plane_pieces": 1}, "`support_plane_pieces`: expected true or false"),
                                         ({"plane_weight": "no"}, "`plane_weight`: expected true or false")])
 def test_support_settings_are_checked(bad, match):
     with pytest.raises(ValueError, match=match):

@@ -133,6 +133,28 @@ def test_find_planes_with_normals_passes_over_slabs_through_objects():
     assert facing[part == 0].all() and facing[part == 1].all() and not facing[part == 2].any()
 
 
+def test_find_planes_with_a_piece_link_passes_over_the_tops_of_objects_of_one_height():
+    """Two flat-topped boxes of one height on a table, and a board: the boxes' tops lie on one
+    plane that holds more points than the board, in two pieces, each under min_fraction."""
+    from efem_np.geometry import find_planes
+
+    def square(x0, y0, side, z, sp=0.004):
+        gx, gy = np.meshgrid(np.arange(x0, x0 + side, sp), np.arange(y0, y0 + side, sp), indexing="ij")
+        return np.c_[gx.ravel(), gy.ravel(), np.full(gx.size, z)]
+
+    table = square(-0.5, -0.5, 1.0, 0.0)
+    tops = np.concatenate([square(-0.3, -0.3, 0.16, 0.12), square(0.1, 0.1, 0.16, 0.12)])
+    board = square(0.6, -0.2, 0.2, 0.3)
+    pts = np.concatenate([table, tops, board])
+    part = np.r_[np.zeros(len(table)), np.ones(len(tops)), np.full(len(board), 2)]
+    kw = dict(max_planes=4, distance=0.006, min_fraction=len(board) / len(pts) * 0.9, always_first=True)
+    assert len(tops) / 2 < kw["min_fraction"] * len(pts) < len(tops)
+    plain = find_planes(pts, **kw)
+    assert plain[part == 1].all() and plain[part == 2].all()
+    pieces = find_planes(pts, piece_link=0.01, **kw)
+    assert pieces[part == 0].all() and not pieces[part == 1].any() and pieces[part == 2].all()
+
+
 def test_anchor_plane_settings_are_checked_and_scale_with_the_scene():
     cfg = SolverConfig(anchor_planes=4, anchor_plane_distance=0.02)
     assert cfg.scaled(1000.0).anchor_plane_distance == pytest.approx(20.0)

@@ -38,7 +38,7 @@ def _refit_plane(points: np.ndarray, inliers: np.ndarray, distance: float, round
 
 def find_planes(points, *, max_planes: int, distance: float, min_fraction: float, always_first: bool = False,
                 ransac_n: int = 3, iterations: int = 1000, seed: int = 0, normals=None,
-                max_angle: float = 90.0) -> np.ndarray:
+                max_angle: float = 90.0, piece_link: float = 0.0) -> np.ndarray:
     """Which points lie on the scene's dominant planes.
 
     Parameters
@@ -64,6 +64,12 @@ def find_planes(points, *, max_planes: int, distance: float, min_fraction: float
         table's plane at its base, yet its normals lie in the plane, not along its normal.
     max_angle : float
         Degrees; 90 (the default) takes every point within `distance`.
+    piece_link : float
+        0 (the default): off. Otherwise a plane after an `always_first` one keeps only its pieces
+        (inliers joined by steps shorter than this) that hold `min_fraction` of all points each;
+        its other inliers are set aside, and a plane with no such piece is passed over. The flat
+        tops of two tall objects of one height lie on one plane, which can hold `min_fraction` of
+        the scene in two pieces that are both parts of objects; a wall or a shelf board is one piece.
 
     Returns
     -------
@@ -99,5 +105,20 @@ def find_planes(points, *, max_planes: int, distance: float, min_fraction: float
                 set_aside[idx[found]] = True
                 continue
             break
+        if piece_link > 0 and not (always_first and p == 0):
+            keep = _large_pieces(pts[idx[inliers]], float(piece_link), min_fraction * n)
+            set_aside[idx[inliers[~keep]]] = True
+            if not keep.any():
+                continue
+            inliers = inliers[keep]
         on_plane[idx[inliers]] = True
     return on_plane
+
+
+def _large_pieces(points: np.ndarray, link: float, min_count: float) -> np.ndarray:
+    """Which points belong to a connected piece (steps under `link`) of at least `min_count` points."""
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    piece = np.asarray(pcd.cluster_dbscan(eps=link, min_points=1), np.int64)   # min_points 1: plain connectivity
+    return (np.bincount(piece) >= min_count)[piece]

@@ -132,6 +132,12 @@ class SolverConfig:
         is also within this angle of the plane's. The base of a mug or a chair's feet lie within
         `support_plane_distance` of the table or floor, but their normals are not the plane's, so
         they stay with the object for its component and its completed mask.
+    support_plane_pieces : bool
+        Not in the authors' method (False: off): a support plane after the first keeps only its
+        connected pieces (`component_link`) that hold `support_plane_fraction` of the scene each
+        (`efem_np.geometry.find_planes`, ``piece_link``). Without it, the flat tops of two large
+        objects of one height can make a "plane" of 5 % of the scene, and a third of each
+        object's points are then support, out of its component and its completed mask.
     support_share_th : float
         Not in the authors' method (1, the default: off): the last rejection stage of an episode
         rejects a proposal when more than this share of its output mask (|sdf| < `output_sdf_th`
@@ -260,6 +266,7 @@ class SolverConfig:
     planar_share_th: float = 1.0
     component_link: float = 2.5
     component_seeds: bool = False
+    support_plane_pieces: bool = False
     mask_completion: float = 0.0
     adopt_component_share: float = 1.0
     plane_weight: bool = True
@@ -309,7 +316,7 @@ class SolverConfig:
             v = getattr(self, f.name)
             if f.type == "float" and (isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0):
                 bad(f.name, f"expected a number >= 0, got {v!r}")
-        for key in ("component_seeds", "plane_weight", "gradient_band"):
+        for key in ("component_seeds", "support_plane_pieces", "plane_weight", "gradient_band"):
             if not isinstance(getattr(self, key), bool):
                 bad(key, f"expected true or false, got {getattr(self, key)!r}")
         for key in ("init_radius", "error_radius", "anchor_plane_distance", "support_plane_distance"):

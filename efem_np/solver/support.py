@@ -73,10 +73,10 @@ def scene_support(scene: Scene, cfg: SolverConfig) -> SceneSupport:
     """Planes and components of `scene` under `cfg`'s ``support_*`` and ``component_link``."""
     from ..geometry import find_planes, point_spacing
 
+    link = cfg.component_link * point_spacing(scene.points)
     on_plane = find_planes(scene.points, max_planes=cfg.support_planes, distance=cfg.support_plane_distance,
                            min_fraction=cfg.support_plane_fraction, always_first=True, normals=scene.normals,
-                           max_angle=cfg.support_normal_angle)
-    link = cfg.component_link * point_spacing(scene.points)
+                           max_angle=cfg.support_normal_angle, piece_link=link if cfg.support_plane_pieces else 0.0)
     component = np.full(len(scene), -1, np.int64)
     off = np.flatnonzero(~on_plane)
     component[off] = _components(scene.points[off], link)
