@@ -533,7 +533,7 @@ def test_chair_room_is_the_chair_preset_with_anchors_off_the_planes():
     # which were not measured together with the anchors
     room, chair = load_preset("chair_room").to_dict(), load_preset("chair").to_dict()
     changed = {k for k in room if room[k] != chair[k]}
-    later = {"component_seeds", "mask_completion", "support_normal_angle"}
+    later = {"component_seeds", "mask_completion", "adopt_component_share", "support_normal_angle"}
     assert changed == {"anchor_planes", "description"} | later and room["anchor_planes"] == 6
     default = SolverConfig().to_dict()
     assert all(room[k] == default[k] for k in later)
