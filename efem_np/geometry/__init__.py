@@ -7,7 +7,7 @@
 - `surface`: marching cubes of a signed distance function, coarse to fine;
 - `planes`: a scene's dominant planes;
 - `pointcloud`: point spacing, normals, voxel downsampling;
-- `neighbors`: every nearest-neighbour and radius search, over Open3D.
+- `neighbors`: every nearest-neighbour and radius search, and connected components, over Open3D.
 
 The names below are importable from here; each module is imported when one of its names is first
 used, so that ``import efem_np`` stays light (trimesh, Numba's winding-number kernels and
@@ -28,7 +28,7 @@ _EXPORTS = {
     "surface": ("extract_surface",),
     "planes": ("find_planes",),
     "pointcloud": ("point_spacing", "NORMALS_METHOD", "estimate_normals", "downsample"),
-    "neighbors": ("KnnIndex", "nearest", "RadiusIndex", "BallIndex"),
+    "neighbors": ("KnnIndex", "nearest", "RadiusIndex", "BallIndex", "connected_components"),
 }
 _MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
 

@@ -6,6 +6,7 @@
   fixed-radius index, float32).
 - `BallIndex`: the points within a ball of any radius around one centre at a time (Open3D's
   ``KDTreeFlann``, float64).
+- `connected_components`: the pieces of the graph linking points closer than one distance.
 
 Open3D is imported on first use.
 """
@@ -14,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["KnnIndex", "nearest", "RadiusIndex", "BallIndex"]
+__all__ = ["KnnIndex", "nearest", "RadiusIndex", "BallIndex", "connected_components"]
 
 
 def _tensor(a):
@@ -104,3 +105,16 @@ class BallIndex:
         """Indices (int64) of the points within `radius` of `centre`, in Open3D's order."""
         _, idx, _ = self._tree.search_radius_vector_3d(np.asarray(centre, np.float64), float(radius))
         return np.asarray(idx, np.int64)
+
+
+def connected_components(points, link: float) -> np.ndarray:
+    """(N,) int64 component labels 0..K-1 of `points`, two points linked when closer than `link`.
+
+    Open3D's DBSCAN with one point per core is exactly the connected components of that radius graph.
+    """
+    import open3d as o3d
+
+    if not len(points):
+        return np.zeros(0, np.int64)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
+    return np.asarray(pcd.cluster_dbscan(eps=float(link), min_points=1), np.int64)

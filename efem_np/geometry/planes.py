@@ -117,8 +117,7 @@ def find_planes(points, *, max_planes: int, distance: float, min_fraction: float
 
 def _large_pieces(points: np.ndarray, link: float, min_count: float) -> np.ndarray:
     """Which points belong to a connected piece (steps under `link`) of at least `min_count` points."""
-    import open3d as o3d
+    from .neighbors import connected_components
 
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    piece = np.asarray(pcd.cluster_dbscan(eps=link, min_points=1), np.int64)   # min_points 1: plain connectivity
+    piece = connected_components(points, link)
     return (np.bincount(piece) >= min_count)[piece]

@@ -8,8 +8,7 @@ scene, computed once:
 - the **support planes** (`efem_np.geometry.find_planes`: the largest plane, then further ones that
   hold ``support_plane_fraction`` of the scene), whose points belong to no object;
 - the **connected components** of the other points, two points linked when they are closer than
-  ``component_link`` median point spacings (Open3D's DBSCAN with one point per core, which is
-  exactly the connected components of that radius graph).
+  ``component_link`` median point spacings (`efem_np.geometry.connected_components`).
 
 **Component seeds** add one initial proposal per component that could be one object (enough
 points, and small enough to sit inside the E-step neighbourhood of its centroid), its crop the
@@ -60,18 +59,17 @@ class SceneSupport:
     link: float
 
 
-def _components(points: np.ndarray, link: float) -> np.ndarray:
-    import open3d as o3d
-
-    if not len(points):
-        return np.zeros(0, np.int64)
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
-    return np.asarray(pcd.cluster_dbscan(eps=float(link), min_points=1), np.int64)
+def _members(labels: np.ndarray) -> dict:
+    """Point indices of every label >= 0, by label in ascending order (each in ascending order)."""
+    idx = np.flatnonzero(labels >= 0)
+    idx = idx[np.argsort(labels[idx], kind="stable")]
+    ids, starts, counts = np.unique(labels[idx], return_index=True, return_counts=True)
+    return {int(i): idx[s:s + n] for i, s, n in zip(ids, starts, counts)}
 
 
 def scene_support(scene: Scene, cfg: SolverConfig) -> SceneSupport:
     """Planes and components of `scene` under `cfg`'s ``support_*`` and ``component_link``."""
-    from ..geometry import find_planes, point_spacing
+    from ..geometry import connected_components, find_planes, point_spacing
 
     link = cfg.component_link * point_spacing(scene.points)
     on_plane = find_planes(scene.points, max_planes=cfg.support_planes, distance=cfg.support_plane_distance,
@@ -79,7 +77,7 @@ def scene_support(scene: Scene, cfg: SolverConfig) -> SceneSupport:
                            max_angle=cfg.support_normal_angle, piece_link=link if cfg.support_plane_pieces else 0.0)
     component = np.full(len(scene), -1, np.int64)
     off = np.flatnonzero(~on_plane)
-    component[off] = _components(scene.points[off], link)
+    component[off] = connected_components(scene.points[off], link)
     return SceneSupport(on_plane, component, float(link))
 
 
@@ -87,22 +85,8 @@ def component_crops(scene: Scene, support: SceneSupport, available: np.ndarray, 
     """The available points of every component that may be one object, one index array each, by
     component id: at least ``min_proposal_size`` of them, all closer than ``error_radius`` to their
     centroid (beyond it the E-step would not see them)."""
-    comp = np.where(available, support.component, -1)
-    keep = comp >= 0
-    idx = np.flatnonzero(keep)
-    if not len(idx):
-        return []
-    order = np.argsort(comp[idx], kind="stable")
-    idx = idx[order]
-    labels, starts, counts = np.unique(comp[idx], return_index=True, return_counts=True)
-    crops = []
-    for start, count in zip(starts, counts):
-        if count < cfg.min_proposal_size:
-            continue
-        members = idx[start:start + count]
-        if _fits_neighbourhood(scene.points[members], cfg.error_radius):
-            crops.append(members)
-    return crops
+    return [members for members in _members(np.where(available, support.component, -1)).values()
+            if len(members) >= cfg.min_proposal_size and _fits_neighbourhood(scene.points[members], cfg.error_radius)]
 
 
 def _fits_neighbourhood(points: np.ndarray, radius: float) -> bool:
@@ -124,7 +108,7 @@ def complete_masks(scene: Scene, support: SceneSupport, candidates: list, config
     blocked : (N,) bool
         Points no mask may grow onto (earlier episodes' instances).
     """
-    from ..geometry.neighbors import BallIndex, nearest
+    from ..geometry.neighbors import BallIndex, connected_components, nearest
 
     if not candidates:
         return
@@ -149,7 +133,7 @@ def complete_masks(scene: Scene, support: SceneSupport, candidates: list, config
             _, dist = nearest(vertices, scene.points[near])
             near = near[dist < band]
         region = np.union1d(near, c["mask"])
-        labels = _components(scene.points[region], support.link)
+        labels = connected_components(scene.points[region], support.link)
         touching = np.unique(labels[np.isin(region, c["mask"], assume_unique=True)])
         grown = region[np.isin(labels, touching)]
         c["mask"] = grown
@@ -173,10 +157,7 @@ def adopt_components(scene: Scene, support: SceneSupport, candidates: list, conf
         m = c["mask"]
         holder[m] = np.where(holder[m] == -1, j, -2)
     holder[blocked] = -2
-    idx = np.flatnonzero(support.component >= 0)
-    idx = idx[np.argsort(support.component[idx], kind="stable")]
-    ids, starts, counts = np.unique(support.component[idx], return_index=True, return_counts=True)
-    members_of = {int(i): idx[s:s + n] for i, s, n in zip(ids, starts, counts)}
+    members_of = _members(support.component)
     for j in np.argsort([-c["score"] for c in candidates], kind="stable"):
         c = candidates[j]
         if shares[j] >= 1 or not len(c["mask"]):
