@@ -537,3 +537,33 @@ def test_chair_room_is_the_chair_preset_with_anchors_off_the_planes():
     assert changed == {"anchor_planes", "description"} | later and room["anchor_planes"] == 6
     default = SolverConfig().to_dict()
     assert all(room[k] == default[k] for k in later)
+
+
+def test_cube_grouping_kernel_equals_numpy_unique():
+    from efem_np.solver._kernels import group_cells
+    from efem_np.solver.estep import _cube_groups, _groups
+
+    rng = np.random.default_rng(3)
+    cases = [
+        # many queries per cube, negative coordinates, owners of very different sizes
+        (np.sort(rng.integers(0, 7, 5000)), rng.integers(-6, 6, size=(5000, 3))),
+        # few queries spread over a wide span: the per-owner sort instead of the dense table
+        (np.sort(rng.integers(0, 3, 400)), rng.integers(-10**5, 10**5, size=(400, 3))),
+        # one owner, one cube; and a single query
+        (np.zeros(50, np.int64), np.tile([[2, -3, 4]], (50, 1))),
+        (np.array([5]), np.array([[0, 0, 0]])),
+    ]
+    for owner, ijk in cases:
+        owner, ijk = owner.astype(np.int64), ijk.astype(np.int64)
+        want_first, want_inverse = _groups(np.column_stack([owner, ijk]))
+        first, inverse = group_cells(owner, ijk)
+        np.testing.assert_array_equal(first, want_first)
+        np.testing.assert_array_equal(inverse, want_inverse)
+        got = _cube_groups(owner, ijk)
+        np.testing.assert_array_equal(got[0], want_first)
+        np.testing.assert_array_equal(got[1], want_inverse)
+    # owners out of order, or spans no int64 key holds: the NumPy path, same answer
+    owner = np.array([1, 0, 1, 0], np.int64)
+    ijk = np.array([[0, 0, 0], [1, 1, 1], [0, 0, 0], [2**40, -2**40, 2**40]], np.int64)
+    for got, want in zip(_cube_groups(owner, ijk), _groups(np.column_stack([owner, ijk]))):
+        np.testing.assert_array_equal(got, want)

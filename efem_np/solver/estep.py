@@ -32,6 +32,7 @@ import dataclasses
 
 import numpy as np
 
+from ._kernels import group_cells
 from .config import SolverConfig
 from .proposals import Pool, Ragged, Scene
 
@@ -107,6 +108,14 @@ def _groups(columns: np.ndarray):
     return first, inverse.reshape(-1)
 
 
+def _cube_groups(owner: np.ndarray, ijk: np.ndarray):
+    """`_groups` of ``[owner, ijk]`` for owners in order, by the linear-time kernel where it applies."""
+    span = ijk.max(axis=0, initial=0) - ijk.min(axis=0, initial=0) + 1
+    if len(owner) and np.all(owner[1:] >= owner[:-1]) and np.sum(np.log2(span.astype(np.float64))) < 62:
+        return group_cells(owner, np.ascontiguousarray(ijk))
+    return _groups(np.column_stack([owner, ijk]))
+
+
 def screened_sdf_and_grad(decoder, latent, x, nbr, cell: float, lipschitz: float, limit: float,
                           band: float | None, owner: np.ndarray | None = None):
     """SDF and gradient of a packed neighbourhood, exact wherever |sdf| may be ≤ `limit`.
@@ -135,7 +144,7 @@ def screened_sdf_and_grad(decoder, latent, x, nbr, cell: float, lipschitz: float
     q = (x - np.asarray(latent.center, dtype=np.float32)[owner]) * inv_scale[owner, None]
     ijk = np.floor(q / np.float32(cell)).astype(np.int64)
     del q
-    first, inverse = _groups(np.column_stack([owner, ijk]))
+    first, inverse = _cube_groups(owner, ijk)
     rep_sdf = np.asarray(decoder.sdf(latent, x[first], Ragged.offsets_for(owner[first], len(nbr))),
                          dtype=np.float32)[inverse]
     # Float32 distances: the scene's points are float32, and the margin needs no more.
