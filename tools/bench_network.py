@@ -5,11 +5,13 @@ Needs torch (the `train` extra) for the comparison; without it only efem_np is t
     python tools/bench_network.py                 # the authors' mug configuration
     python tools/bench_network.py --config chair  # with VN attention, N_O = 1024
     python tools/bench_network.py --json out.json
+    python tools/bench_network.py --prior mug --no-torch   # the shipped mug prior's network and weights
 
 Measures, in one run and with the same random weights:
 - the machine's float32 GEMM peak (NumPy, a large square matmul), the yardstick for GFLOP/s;
 - the encoder: `--proposals` clouds of N_O points (30 × 512 for the mug prior), as one E-step batch;
-- the decoder with its gradient at `--queries` points (1M) spread over the proposals.
+- the decoder at `--queries` points (1M) spread over the proposals: the SDF alone (what the
+  screened E-step's representatives and the rejection meshes run), and with its gradient.
 
 Each timing is the best of `--repeats` after one warm-up (Numba compiles on first use). GFLOP/s
 of the decoder counts the FLOPs each implementation actually executes: efem_np collapses the
@@ -77,11 +79,19 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=os.cpu_count())
     ap.add_argument("--no-torch", action="store_true", help="time efem_np only")
+    ap.add_argument("--prior", help="a shipped prior's name or a weight file: its network and trained weights "
+                                    "instead of random weights in the --config network")
     ap.add_argument("--json", type=Path, help="also write the figures to this file")
     args = ap.parse_args(argv)
 
-    cfg = CONFIGS[args.config]()
-    params = random_parameters(cfg, seed=0, dtype=np.float32)
+    if args.prior:
+        from efem_np.prior import load_prior
+
+        weights = load_prior(args.prior).weights
+        cfg, params, name = weights.config, weights.params, f"{args.prior} (trained weights)"
+    else:
+        cfg = CONFIGS[args.config]()
+        params, name = random_parameters(cfg, seed=0, dtype=np.float32), f"{args.config} (random weights)"
     rng = np.random.default_rng(1)
     b = args.proposals
     pts = (rng.normal(size=(b, cfg.n_points, 3)) * [0.04, 0.03, 0.05] + rng.normal(size=(b, 1, 3))).astype(np.float32)
@@ -91,10 +101,11 @@ def main(argv=None):
     queries = (lat.center[:, None] + rng.normal(size=(b, m, 3)) * 0.05).astype(np.float32)
 
     peak = sgemm_peak(args.repeats)
-    res = {"config": args.config, "proposals": b, "points": cfg.n_points, "queries": b * m,
+    res = {"config": name, "proposals": b, "points": cfg.n_points, "queries": b * m,
            "machine": f"{platform.machine()}, {os.cpu_count()} logical CPUs", "threads": args.threads,
            "numpy": np.__version__, "sgemm_peak_gflops": peak}
     res["efem_np_encoder_s"] = best_time(lambda: enc(pts), args.repeats)
+    res["efem_np_decoder_sdf_s"] = best_time(lambda: dec.sdf(lat, queries), args.repeats)
     res["efem_np_decoder_grad_s"] = best_time(lambda: dec.sdf_and_grad(lat, queries), args.repeats)
     res["efem_np_decoder_gflops"] = decoder_flops(cfg, True) * b * m / res["efem_np_decoder_grad_s"] / 1e9
 
@@ -130,12 +141,13 @@ def main(argv=None):
             res["encoder_speedup"] = res["torch_encoder_s"] / res["efem_np_encoder_s"]
             res["decoder_speedup"] = res["torch_decoder_grad_s"] / res["efem_np_decoder_grad_s"]
 
-    print(f"{args.config} prior on {res['machine']}, {args.threads} threads; sgemm peak {peak:.0f} GFLOP/s")
+    print(f"{name} on {res['machine']}, {args.threads} threads; sgemm peak {peak:.0f} GFLOP/s")
     print(f"{'':34s}{'efem_np':>10s}{'torch':>10s}{'speed-up':>10s}")
     t_enc, t_dec = res.get("torch_encoder_s"), res.get("torch_decoder_grad_s")
     fmt = lambda v: f"{v:10.3f}" if v is not None else f"{'-':>10s}"  # noqa: E731
     sp = lambda k: f"{res[k]:9.2f}x" if k in res else f"{'-':>10s}"  # noqa: E731
     print(f"{'encoder ' + f'{b} x {cfg.n_points} pts (s)':34s}{fmt(res['efem_np_encoder_s'])}{fmt(t_enc)}{sp('encoder_speedup')}")
+    print(f"{'decoder SDF ' + f'{b * m / 1e6:.1f}M queries (s)':34s}{fmt(res['efem_np_decoder_sdf_s'])}{fmt(None)}{fmt(None)}")
     print(f"{'decoder+grad ' + f'{b * m / 1e6:.1f}M queries (s)':34s}{fmt(res['efem_np_decoder_grad_s'])}{fmt(t_dec)}{sp('decoder_speedup')}")
     g_t = res.get("torch_decoder_gflops")
     print(f"{'decoder+grad GFLOP/s executed':34s}{res['efem_np_decoder_gflops']:10.0f}"
