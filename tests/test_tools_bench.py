@@ -39,3 +39,14 @@ def test_bench_network_times_a_shipped_priors_own_network(tmp_path):
 def test_bench_network_names_an_unknown_prior():
     with pytest.raises(UnknownPriorError, match="no_such_prior"):
         _tool("bench_network").main(["--prior", "no_such_prior", "--no-torch"])
+
+
+def test_bench_network_decoder_hidden_times_a_narrower_decoder():
+    bench = _tool("bench_network")
+    res = bench.main(["--prior", "mug", "--no-torch", "--decoder-hidden", "16", "--proposals", "2",
+                      "--queries", "2000", "--repeats", "1"])
+    assert res["config"] == "mug network, decoder width 16 (random weights)"
+    narrow = bench.decoder_flops(load_prior("mug").weights.config, True)
+    assert res["efem_np_decoder_gflops"] * res["efem_np_decoder_grad_s"] * 1e9 / 2000 < narrow
+    with pytest.raises(SystemExit):
+        bench.main(["--decoder-hidden", "0", "--no-torch"])

@@ -6,6 +6,7 @@ Needs torch (the `train` extra) for the comparison; without it only efem_np is t
     python tools/bench_network.py --config chair  # with VN attention, N_O = 1024
     python tools/bench_network.py --json out.json
     python tools/bench_network.py --prior mug --no-torch   # the shipped mug prior's network and weights
+    python tools/bench_network.py --prior mug --no-torch --decoder-hidden 64   # a narrower decoder
 
 Measures, in one run and with the same random weights:
 - the machine's float32 GEMM peak (NumPy, a large square matmul), the yardstick for GFLOP/s;
@@ -22,6 +23,7 @@ for the same result; the speed ratio is the fair comparison, the GFLOP/s the eff
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -81,6 +83,8 @@ def main(argv=None):
     ap.add_argument("--no-torch", action="store_true", help="time efem_np only")
     ap.add_argument("--prior", help="a shipped prior's name or a weight file: its network and trained weights "
                                     "instead of random weights in the --config network")
+    ap.add_argument("--decoder-hidden", type=int, metavar="H",
+                    help="the same network with a decoder of width H, random weights (what a narrower prior would cost)")
     ap.add_argument("--json", type=Path, help="also write the figures to this file")
     args = ap.parse_args(argv)
 
@@ -92,6 +96,12 @@ def main(argv=None):
     else:
         cfg = CONFIGS[args.config]()
         params, name = random_parameters(cfg, seed=0, dtype=np.float32), f"{args.config} (random weights)"
+    if args.decoder_hidden is not None:
+        if args.decoder_hidden < 1:
+            ap.error(f"--decoder-hidden must be a positive width; got {args.decoder_hidden}")
+        cfg = dataclasses.replace(cfg, decoder_hidden=args.decoder_hidden)
+        params = random_parameters(cfg, seed=0, dtype=np.float32)
+        name = f"{name.split(' (')[0]} network, decoder width {args.decoder_hidden} (random weights)"
     rng = np.random.default_rng(1)
     b = args.proposals
     pts = (rng.normal(size=(b, cfg.n_points, 3)) * [0.04, 0.03, 0.05] + rng.normal(size=(b, 1, 3))).astype(np.float32)
