@@ -184,6 +184,9 @@ def _add_train(subparsers) -> None:
                         "N_O = 512, cheaper per iteration on a CPU; default: the category's own)")
     p.add_argument("--width-scale", type=float, default=1.0, metavar="S",
                    help="narrow the network: encoder widths and c_dim x S, decoder max(128, 256 S) (default: 1.0)")
+    p.add_argument("--decoder-hidden", type=int, metavar="H",
+                   help="the SDF decoder's width instead of --width-scale's (a narrower decoder is cheaper at "
+                        "inference: `python tools/bench_network.py --decoder-hidden H` prices it)")
     p.add_argument("--time-limit", type=float, metavar="MIN",
                    help="stop (checkpoint and export included) within this many minutes; run again to resume")
     p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
@@ -266,6 +269,11 @@ def _cmd_train(args) -> int:
     extra = {}
     if args.architecture is not None:
         extra["network"] = network_for(args.architecture, args.width_scale)
+    if args.decoder_hidden is not None:
+        if args.decoder_hidden < 1:
+            raise ValueError(f"--decoder-hidden must be a width >= 1; got {args.decoder_hidden}")
+        network = extra.get("network") or network_for(args.category, args.width_scale)
+        extra["network"] = network.replace(decoder_hidden=args.decoder_hidden)
     extra.update(_train_overrides(args.set, TrainConfig))
     if args.views is not None:
         lo, hi = args.views

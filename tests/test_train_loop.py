@@ -500,7 +500,8 @@ def test_cli_train_bad_arguments(capsys, tmp_path):
     capsys.readouterr()
     for bad, said in ((["--set", "w_bogus=1"], "FIELD one of"), (["--set", "w_sign"], "FIELD=VALUE"),
                       (["--set", "clean_iterations=1.5"], "clean_iterations must be an integer"),
-                      (["--set", "w_sign=-1"], "w_sign"), (["--views", "0", "3"], "--views takes LO HI")):
+                      (["--set", "w_sign=-1"], "w_sign"), (["--views", "0", "3"], "--views takes LO HI"),
+                      (["--decoder-hidden", "0"], "--decoder-hidden must be a width >= 1")):
         assert cli.main(args + bad) == 2, bad
         err = capsys.readouterr().err
         assert said in err and err.count("\n") == 1 and "Traceback" not in err, err
@@ -551,7 +552,8 @@ def test_cli_train_end_to_end_on_a_shape_cache(tmp_path, capsys):
     out = tmp_path / "mug.npz"
     code = cli.main(["train", "--category", "mug", "--cache", str(tmp_path / "train"), "--val-cache",
                      str(tmp_path / "val"), "--out", str(out), "--iterations", "2", "--batch", "2",
-                     "--width-scale", "0.25", "--threads", "1", "--quiet", "--views", "1", "2"])
+                     "--width-scale", "0.25", "--decoder-hidden", "48", "--threads", "1", "--quiet",
+                     "--views", "1", "2"])
     text = capsys.readouterr()
     assert code == 0, text.err
     assert "wrote" in text.out and out.exists() and (tmp_path / "mug.train" / "checkpoint.pt").exists()
@@ -562,7 +564,17 @@ def test_cli_train_end_to_end_on_a_shape_cache(tmp_path, capsys):
     assert card["iterations"] == 2 and card["data"]["n_train_shapes"] == 2
     assert card["data"]["train"]["settings"]["seed"] == 1
     assert weights.config.feat_dims == (8, 8, 16, 16, 32, 64, 128)
+    assert weights.config.decoder_hidden == 48 and weights.config.center_pred_scale   # the cpu recipe's too
     assert list(load_codebook(weights)["names"]) == ["mug/ball", "mug/box"]
+    # The narrower decoder runs in the NumPy network as the torch one trained it.
+    pts = np.random.default_rng(0).normal(size=(1, weights.config.n_points, 3)).astype(np.float32) * 0.1
+    latent = Encoder(weights.params, weights.config)(pts)
+    x = (latent.center[:, None] + np.random.default_rng(1).normal(size=(1, 64, 3)) * 0.05).astype(np.float32)
+    model = ShapePriorNet.from_numpy(weights.params, weights.config).eval()
+    with torch.no_grad():
+        ref = model.decode(*(torch.from_numpy(np.ascontiguousarray(a)) for a in
+                             (latent.z_so3, latent.z_inv, latent.scale, latent.center)), torch.from_numpy(x))
+    np.testing.assert_allclose(Decoder(weights.params, weights.config).sdf(latent, x), ref.numpy(), atol=1e-4)
 
 
 # -- the CPU recipe's initialisation -------------------------------------------------------------------
