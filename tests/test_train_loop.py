@@ -828,6 +828,9 @@ def test_convergence_variants_are_valid_recipes_that_differ_only_in_their_lever(
             assert cfg["val_view_range"] == [4, 12]
         elif name in ("pe", "gain"):
             assert changed == set()  # a network change, which run_prior makes in torch
+        elif name == "decoder64":
+            assert changed == {"network"} and cfg["network"]["decoder_hidden"] == 64
+            assert {k for k in cfg["network"] if cfg["network"][k] != base["network"][k]} == {"decoder_hidden"}
         else:
             assert changed == set(bc.VARIANTS[name]), (name, changed)
     assert bc.variant_config("clean-first", 1500).clean_iterations == 750

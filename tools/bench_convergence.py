@@ -62,6 +62,9 @@ VARIANTS = {
     "few-views": {"view_range": (1, 12)},
     "pe": {"pe_freqs": 6},
     "gain": {"input_gain": True},
+    # a network change that the weight format and the NumPy decoder already take: the decoder at
+    # half of the quarter-width prior's 128, about half the segmentation E-step's cost per query
+    "decoder64": {"decoder_hidden": 64},
 }
 
 
@@ -76,6 +79,7 @@ def variant_config(name: str, iterations: int, *, category: str = "mug", width_s
     fields = {"lr": lr, **fields}
     fields.pop("pe_freqs", None)  # a network change, made by `run_prior` (the NumPy network has no PE yet)
     fields.pop("input_gain", None)  # likewise (it would fold into fc_in at export)
+    decoder_hidden = fields.pop("decoder_hidden", None)
     augment = {k: fields.pop(k) for k in ("near_band", "view_range") if k in fields}
     if augment:
         network = network_for(category, width_scale)
@@ -84,6 +88,8 @@ def variant_config(name: str, iterations: int, *, category: str = "mug", width_s
         fields["val_view_range"] = AugmentConfig.for_category(category).view_range
     cfg = TrainConfig.for_category(category, iterations=iterations, width_scale=width_scale, recipe="cpu",
                                    batch_size=batch, **fields)
+    if decoder_hidden is not None:
+        cfg = cfg.replace(network=cfg.network.replace(decoder_hidden=decoder_hidden))
     return cfg.replace(val_every=val_every, checkpoint_every=val_every)
 
 
