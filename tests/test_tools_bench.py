@@ -50,3 +50,15 @@ def test_bench_network_decoder_hidden_times_a_narrower_decoder():
     assert res["efem_np_decoder_gflops"] * res["efem_np_decoder_grad_s"] * 1e9 / 2000 < narrow
     with pytest.raises(SystemExit):
         bench.main(["--decoder-hidden", "0", "--no-torch"])
+
+
+def test_bench_train_times_a_narrower_decoder_beside_the_current_network(tmp_path):
+    pytest.importorskip("torch")
+    out = tmp_path / "train.json"
+    assert _tool("bench_train").main(["--widths", "0.25", "--batch", "2", "--queries", "64", "--repeats", "1",
+                                      "--threads", "1", "--decoder-hidden", "32", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [(r["version"], r["decoder_hidden"]) for r in rows] == [("current", 128), ("decoder32", 32)]
+    assert all(r["iter_s"] > 0 for r in rows)
+    with pytest.raises(SystemExit):
+        _tool("bench_train").main(["--decoder-hidden", "0"])

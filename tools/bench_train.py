@@ -5,6 +5,7 @@
     python tools/bench_train.py --json out.json --repeats 5
     python tools/bench_train.py --widths 0.25 --compile          # also torch.compile'd, side by side
     python tools/bench_train.py --widths 0.25 --category chair   # the authors' chair network (attention)
+    python tools/bench_train.py --widths 0.25 --decoder-hidden 64  # also with a narrower decoder, side by side
 
 One training iteration as `efem_np.train.loop` runs it: the batch (`make_sample` with augmentation
 v1 on analytic stand-in shapes), forward, the loss, backward, the two gradient-norm clips and the
@@ -132,9 +133,13 @@ def main(argv=None):
                     "N_O 1024)")
     ap.add_argument("--compile", action="store_true", help="also time the current network under torch.compile "
                     "(its warm-up iteration includes the compilation)")
+    ap.add_argument("--decoder-hidden", type=int, metavar="H",
+                    help="also time the current network with an SDF decoder of width H (efem-np train --decoder-hidden)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
 
+    if args.decoder_hidden is not None and args.decoder_hidden < 1:
+        ap.error(f"--decoder-hidden must be a positive width; got {args.decoder_hidden}")
     torch.set_num_threads(args.threads)
     shapes = [stand_in_shape(i) for i in range(8)]
     versions = {"current": (ShapePriorNet, False)}
@@ -149,6 +154,9 @@ def main(argv=None):
                                          n_near=args.queries - args.queries // 2)
         runners = {name: Runner(cls, cfg, args.batch, aug, shapes, compiled=compiled)
                    for name, (cls, compiled) in versions.items()}
+        if args.decoder_hidden is not None:
+            runners[f"decoder{args.decoder_hidden}"] = Runner(ShapePriorNet, cfg.replace(decoder_hidden=args.decoder_hidden),
+                                                              args.batch, aug, shapes)
         for r in runners.values():  # warm-up (Numba compilation, allocator)
             r.timed()
         best = {name: [np.inf, np.inf] for name in runners}
@@ -159,11 +167,12 @@ def main(argv=None):
                 best[name][1] = min(best[name][1], s)
         for name, (d, s) in best.items():
             total = d + s
+            hidden = getattr(runners[name].model, "cfg", cfg).decoder_hidden
             rows.append({"network": f"x{ws:g}", "feat_dims": list(cfg.feat_dims), "c_dim": cfg.c_dim,
-                         "decoder_hidden": cfg.decoder_hidden, "version": name, "data_s": d, "step_s": s,
+                         "decoder_hidden": hidden, "version": name, "data_s": d, "step_s": s,
                          "iter_s": total, "iters_per_hour": 3600.0 / total})
             print(f"width x{ws:<5g} {name:<9} feat {cfg.feat_dims[0]}..{cfg.feat_dims[-1]} c {cfg.c_dim} "
-                  f"hidden {cfg.decoder_hidden}: data {d:.3f} s + step {s:.3f} s = {total:.3f} s/it "
+                  f"hidden {hidden}: data {d:.3f} s + step {s:.3f} s = {total:.3f} s/it "
                   f"-> {3600.0 / total:,.0f} it/h", flush=True)
     meta = {"category": args.category, "batch": args.batch, "queries": args.queries, "n_points": aug.n_points,
             "threads": args.threads,
