@@ -512,6 +512,63 @@ def test_a_proposal_sampled_as_one_point_ends_without_a_warning(tmp_path):
     assert len(out) == 0 and len(out.inliers) == 0
 
 
+def test_mstep_guard_keeps_the_previous_latent_of_a_proposal_whose_new_one_lost_its_object(tmp_path):
+    from efem_np.nn import Latent
+    from efem_np.solver.solve import _estimate, _Timer
+    from solver_helpers import make_sphere_prior, sphere_scene
+
+    prior = make_sphere_prior(tmp_path)
+    pts, nrm, inst = sphere_scene([(0.0, 0.0, 0.05), (0.25, 0.0, 0.05)], table=0.3)
+    scene = Scene(pts, nrm)
+    rng = np.random.default_rng(0)
+    spheres = [np.flatnonzero(inst == 0), np.flatnonzero(inst == 1)]
+    pool = init_pool(scene, np.ones(len(pts), bool), 0, 0.07, "sphere", rng, 0, 0, crops=spheres + spheres)
+
+    def draw(p):
+        return np.stack([p.support.row(k)[rng.choice(p.support.counts[k], prior.n_points, p=p.weight[
+            p.support.offsets[k]:p.support.offsets[k + 1]] / p.weight[p.support.offsets[k]:p.support.offsets[k + 1]].sum())]
+            for k in range(len(p))])
+
+    first = _estimate(scene, prior, pool, draw(pool), SolverConfig(), 0, None, _Timer(), 14)
+    samples = draw(first)
+    good = prior.encode(pts[samples])
+
+    class Halving(type(prior)):
+        """The encoder's failure: one draw of a proposal's points gives half its scale."""
+        def encode(self, points):
+            lat = super().encode(points)
+            scale = lat.scale.copy()
+            scale[1] *= 0.5
+            return Latent(lat.z_so3, lat.z_inv, scale, lat.center)
+
+    prior.__class__ = Halving
+    stats = {}
+    runs = {}
+    for guard in (0.0, 0.5):
+        profile = []
+        runs[guard] = _estimate(scene, prior, first, samples, SolverConfig(mstep_guard=guard), 1, None, _Timer(), 14,
+                                profile=profile)
+        stats[guard] = profile[0]
+    off, on = runs[0.0], runs[0.5]
+    assert off.stationarity[1] < 0.5 * first.stationarity[1]          # the halved latent lost its object
+    assert on.ids.tolist() == first.ids.tolist() and len(on.inliers) == len(first)
+    # proposal 1 keeps its previous latent, evaluated on the new samples: as good as a sound draw
+    assert on.latent.scale[1] == first.latent.scale[1]
+    assert on.stationarity[1] > 0.9 and abs(on.latent.scale[1] - good.scale[1]) < 0.05 * good.scale[1]
+    assert on.inliers[1] > 2 * off.inliers[1]
+    assert stats[0.5]["guard_checked"] == 1 and stats[0.5]["guard_kept"] == 1 and "guard_kept" not in stats[0.0]
+    assert stats[0.5]["queries"] == stats[0.0]["queries"] + on.support.counts[1]
+    # every other proposal is the unguarded step's, entry for entry
+    for k in (0, 2, 3):
+        np.testing.assert_array_equal(on.support.row(k), off.support.row(k))
+        lo, hi = on.support.offsets[k], on.support.offsets[k + 1]
+        olo, ohi = off.support.offsets[k], off.support.offsets[k + 1]
+        np.testing.assert_array_equal(on.weight[lo:hi], off.weight[olo:ohi])
+        assert on.latent.scale[k] == off.latent.scale[k] and on.stationarity[k] == off.stationarity[k]
+    with pytest.raises(ValueError, match="`mstep_guard`"):
+        SolverConfig(mstep_guard=1.5)
+
+
 def test_thin_walls_that_touch_are_two_objects_because_each_sees_its_own_points():
     # a bowl nested in a bowl, as thin shells a wall's thickness apart: their surfaces are close
     # everywhere, but the points each one explains are its own

@@ -175,6 +175,14 @@ class SolverConfig:
         the E-step neighbourhood of its centroid (the size test of `component_seeds`). A fit that
         found most of an object standing apart but reconstructs it too small or tilted leaves the
         rest of the object beyond `mask_completion`'s band.
+    mstep_guard : float
+        Not in the authors' method (0, the default: off): a guard on the encoder, which stands in
+        for the M-step. A proposal whose new latent explains less than this share of what its
+        previous latent did (its S1 against the previous step's) is evaluated again with the
+        previous latent on the same samples, and keeps whichever of the two explains more of them,
+        as a generalised EM step keeps only an update that does not lose. The encoder sometimes
+        gives one draw of an object's points half its scale, and the proposal then loses the
+        object in one step and dies.
     plane_weight : bool
         Not in the authors' method (True: theirs): whether points on the support planes take E-step
         weight. With False they take none: no M-step draws them, so the encoder only ever sees
@@ -269,6 +277,7 @@ class SolverConfig:
     support_plane_pieces: bool = False
     mask_completion: float = 0.0
     adopt_component_share: float = 1.0
+    mstep_guard: float = 0.0
     plane_weight: bool = True
     neighbourhood_scale: float = 0.0
     gradient_band: bool = False
@@ -327,6 +336,8 @@ class SolverConfig:
         for key in ("support_share_th", "planar_share_th", "adopt_component_share"):
             if not getattr(self, key) <= 1:
                 bad(key, f"expected a share in [0, 1] (1: off), got {getattr(self, key)!r}")
+        if not self.mstep_guard <= 1:
+            bad("mstep_guard", f"expected a share in [0, 1] (0: off), got {self.mstep_guard!r}")
         if not self.component_link > 0:
             bad("component_link", f"expected a number of point spacings > 0, got {self.component_link!r}")
         if isinstance(self.coarse_fraction, bool) or not isinstance(self.coarse_fraction, (int, float)) \

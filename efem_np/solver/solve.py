@@ -48,7 +48,7 @@ from .config import SolverConfig
 from .estep import e_step
 from .joint import sample_joint
 from .mstep import encode_pool, sample_independent
-from .proposals import Pool, Scene, init_pool
+from .proposals import Pool, Ragged, Scene, init_pool
 from .reject import output_band, prepare_codebook, reject_pool
 from .removal import duplicate_keep, inclusion_keep, mask_matrix, remove_small, surface_overlap_keep
 from .support import adopt_components, complete_masks, component_crops, scene_support
@@ -84,7 +84,9 @@ class SolverResult:
         One per E-step of one prior: ``episode``, ``step`` (global), ``prior`` (index),
         ``proposals`` (entering it), the decoder's work (``queries``, ``in_band``, ``gradients``,
         ``weighted``, ``evaluated``, ``lipschitz_seen``; see `efem_np.solver.estep.e_step`) and
-        ``encode_s``, ``estep_s`` (seconds).
+        ``encode_s``, ``estep_s`` (seconds); with ``mstep_guard``, ``guard_checked`` (proposals
+        whose new latent lost) and ``guard_kept`` (of them, those that kept their previous one),
+        the second evaluations counted in the decoder's work.
     """
 
     masks: list = field(default_factory=list)
@@ -160,8 +162,49 @@ def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_s
     with timer("estep"):
         out = e_step(scene, prior, pool, latent, samples, cfg, step, unavailable, last_step=last_step,
                      weightless=weightless, stats=stats)
+        if cfg.mstep_guard > 0 and pool.latent is not None and pool.stationarity is not None:
+            out = _guard_mstep(scene, prior, pool, out, cfg, step, unavailable, last_step, weightless, stats)
     stats["estep_s"] = time.perf_counter() - start
     return out
+
+
+def _guard_mstep(scene, prior, before: Pool, after: Pool, cfg, step, unavailable, last_step, weightless,
+                 stats) -> Pool:
+    """`after`, with the proposals whose new latent lost (``SolverConfig.mstep_guard``) back on their
+    previous latent where that explains more of the same samples."""
+    lost = np.flatnonzero(after.stationarity < cfg.mstep_guard * np.asarray(before.stationarity))
+    stats["guard_checked"] = stats.get("guard_checked", 0) + len(lost)
+    if not len(lost):
+        return after
+    retry_stats = {}
+    retry = e_step(scene, prior, after.take(lost), before.latent[lost], after.samples[lost], cfg, step,
+                   unavailable, last_step=last_step, weightless=weightless, stats=retry_stats)
+    for key in ("queries", "in_band", "gradients", "weighted", "evaluated"):
+        stats[key] += retry_stats.get(key, 0)
+    stats["lipschitz_seen"] = max(stats["lipschitz_seen"], retry_stats.get("lipschitz_seen", 0.0))
+    better = retry.stationarity > after.stationarity[lost]
+    stats["guard_kept"] = stats.get("guard_kept", 0) + int(better.sum())
+    if not better.any():
+        return after
+    back = lost[better]
+    rest = np.setdiff1d(np.arange(len(after)), back)
+    merged = _concatenate(after.take(rest), retry.take(np.flatnonzero(better)))
+    return merged.take(np.argsort(np.concatenate([rest, back]), kind="stable"))
+
+
+def _concatenate(a: Pool, b: Pool) -> Pool:
+    """The proposals of `a`, then those of `b`: two pools of one prior after the same step."""
+    from ..nn.encoder import Latent
+
+    cat = lambda x, y: None if x is None else np.concatenate([x, y])  # noqa: E731
+    support = Ragged(np.concatenate([a.support.offsets, a.support.offsets[-1] + b.support.offsets[1:]]),
+                     np.concatenate([a.support.index, b.support.index]))
+    extra = {k: (list(v) + list(b.extra[k]) if isinstance(v, list) else np.concatenate([v, b.extra[k]]))
+             for k, v in a.extra.items()}
+    return dataclasses.replace(
+        a, ids=cat(a.ids, b.ids), support=support, weight=cat(a.weight, b.weight), sdf=cat(a.sdf, b.sdf),
+        deg=cat(a.deg, b.deg), samples=cat(a.samples, b.samples), stationarity=cat(a.stationarity, b.stationarity),
+        inliers=cat(a.inliers, b.inliers), latent=Latent.concatenate([a.latent, b.latent]), extra=extra)
 
 
 def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progress: bool = False,
