@@ -550,9 +550,9 @@ def test_mstep_guard_keeps_the_previous_latent_of_a_proposal_whose_new_one_lost_
                                 profile=profile)
         stats[guard] = profile[0]
     off, on = runs[0.0], runs[0.5]
-    assert off.stationarity[1] < 0.5 * first.stationarity[1]          # the halved latent lost its object
+    assert off.inliers[1] < 0.5 * first.inliers[1]                    # the halved latent lost its object
     assert on.ids.tolist() == first.ids.tolist() and len(on.inliers) == len(first)
-    # proposal 1 keeps its previous latent, evaluated on the new samples: as good as a sound draw
+    # proposal 1 keeps its previous latent, evaluated again: as good as a sound draw
     assert on.latent.scale[1] == first.latent.scale[1]
     assert on.stationarity[1] > 0.9 and abs(on.latent.scale[1] - good.scale[1]) < 0.05 * good.scale[1]
     assert on.inliers[1] > 2 * off.inliers[1]

@@ -177,10 +177,10 @@ class SolverConfig:
         rest of the object beyond `mask_completion`'s band.
     mstep_guard : float
         Not in the authors' method (0, the default: off): a guard on the encoder, which stands in
-        for the M-step. A proposal whose new latent explains less than this share of what its
-        previous latent did (its S1 against the previous step's) is evaluated again with the
-        previous latent on the same samples, and keeps whichever of the two explains more of them,
-        as a generalised EM step keeps only an update that does not lose. The encoder sometimes
+        for the M-step. A proposal whose new latent explains less than this share of the scene
+        points its previous latent did (its inliers against the previous step's) is evaluated
+        again with the previous latent, and keeps whichever of the two has more inliers, as a
+        generalised EM step keeps only an update that does not lose. The encoder sometimes
         gives one draw of an object's points half its scale, and the proposal then loses the
         object in one step and dies.
     plane_weight : bool

@@ -162,7 +162,7 @@ def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_s
     with timer("estep"):
         out = e_step(scene, prior, pool, latent, samples, cfg, step, unavailable, last_step=last_step,
                      weightless=weightless, stats=stats)
-        if cfg.mstep_guard > 0 and pool.latent is not None and pool.stationarity is not None:
+        if cfg.mstep_guard > 0 and pool.latent is not None and pool.inliers is not None:
             out = _guard_mstep(scene, prior, pool, out, cfg, step, unavailable, last_step, weightless, stats)
     stats["estep_s"] = time.perf_counter() - start
     return out
@@ -170,9 +170,14 @@ def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_s
 
 def _guard_mstep(scene, prior, before: Pool, after: Pool, cfg, step, unavailable, last_step, weightless,
                  stats) -> Pool:
-    """`after`, with the proposals whose new latent lost (``SolverConfig.mstep_guard``) back on their
-    previous latent where that explains more of the same samples."""
-    lost = np.flatnonzero(after.stationarity < cfg.mstep_guard * np.asarray(before.stationarity))
+    """`after`, with the proposals whose new latent lost its object (``SolverConfig.mstep_guard``)
+    back on their previous latent where that explains more of the scene.
+
+    The test is the inlier count (scene points within both weight thresholds), the E-step's own
+    measure of how much of the scene a latent explains. S1 would favour the previous latent: the
+    samples it is taken on were drawn where that latent's weights are high.
+    """
+    lost = np.flatnonzero(after.inliers < cfg.mstep_guard * np.asarray(before.inliers))
     stats["guard_checked"] = stats.get("guard_checked", 0) + len(lost)
     if not len(lost):
         return after
@@ -182,7 +187,7 @@ def _guard_mstep(scene, prior, before: Pool, after: Pool, cfg, step, unavailable
     for key in ("queries", "in_band", "gradients", "weighted", "evaluated"):
         stats[key] += retry_stats.get(key, 0)
     stats["lipschitz_seen"] = max(stats["lipschitz_seen"], retry_stats.get("lipschitz_seen", 0.0))
-    better = retry.stationarity > after.stationarity[lost]
+    better = retry.inliers > after.inliers[lost]
     stats["guard_kept"] = stats.get("guard_kept", 0) + int(better.sum())
     if not better.any():
         return after
