@@ -565,6 +565,13 @@ def test_mstep_guard_keeps_the_previous_latent_of_a_proposal_whose_new_one_lost_
         olo, ohi = off.support.offsets[k], off.support.offsets[k + 1]
         np.testing.assert_array_equal(on.weight[lo:hi], off.weight[olo:ohi])
         assert on.latent.scale[k] == off.latent.scale[k] and on.stationarity[k] == off.stationarity[k]
+    assert on.extra["held"].tolist() == [False, True, False, False]
+    # held once only: the same loss at the next step stands, as it would without the guard
+    profile = []
+    again = _estimate(scene, prior, on, draw(on), SolverConfig(mstep_guard=0.5), 2, None, _Timer(), 14,
+                      profile=profile)
+    assert again.inliers[1] < 0.5 * on.inliers[1] and again.latent.scale[1] < 0.6 * on.latent.scale[1]
+    assert profile[0]["guard_checked"] == 0 and not again.extra["held"].any()
     with pytest.raises(ValueError, match="`mstep_guard`"):
         SolverConfig(mstep_guard=1.5)
 

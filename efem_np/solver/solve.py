@@ -171,16 +171,23 @@ def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_s
 def _guard_mstep(scene, prior, before: Pool, after: Pool, cfg, step, unavailable, last_step, weightless,
                  stats) -> Pool:
     """`after`, with the proposals whose new latent lost its object (``SolverConfig.mstep_guard``)
-    back on their previous latent where that explains more of the scene.
+    back on their previous latent where that explains more of the scene; ``extra["held"]`` marks
+    them, and a proposal held at the last step is not held again.
 
     The test is the inlier count (scene points within both weight thresholds), the E-step's own
     measure of how much of the scene a latent explains. S1 would favour the previous latent: the
     samples it is taken on were drawn where that latent's weights are high.
     """
-    lost = np.flatnonzero(after.inliers < cfg.mstep_guard * np.asarray(before.inliers))
+    lost = after.inliers < cfg.mstep_guard * np.asarray(before.inliers)
+    if "held" in before.extra:
+        # once only: a latent the encoder cannot reproduce from its own points step after step is
+        # no fit, and holding it longer would keep it alive where EM lets it die
+        lost &= ~np.asarray(before.extra["held"], bool)
+    lost = np.flatnonzero(lost)
     stats["guard_checked"] = stats.get("guard_checked", 0) + len(lost)
+    held = np.zeros(len(after), bool)
     if not len(lost):
-        return after
+        return dataclasses.replace(after, extra={**after.extra, "held": held})
     retry_stats = {}
     retry = e_step(scene, prior, after.take(lost), before.latent[lost], after.samples[lost], cfg, step,
                    unavailable, last_step=last_step, weightless=weightless, stats=retry_stats)
@@ -189,12 +196,13 @@ def _guard_mstep(scene, prior, before: Pool, after: Pool, cfg, step, unavailable
     stats["lipschitz_seen"] = max(stats["lipschitz_seen"], retry_stats.get("lipschitz_seen", 0.0))
     better = retry.inliers > after.inliers[lost]
     stats["guard_kept"] = stats.get("guard_kept", 0) + int(better.sum())
-    if not better.any():
-        return after
     back = lost[better]
-    rest = np.setdiff1d(np.arange(len(after)), back)
-    merged = _concatenate(after.take(rest), retry.take(np.flatnonzero(better)))
-    return merged.take(np.argsort(np.concatenate([rest, back]), kind="stable"))
+    held[back] = True
+    if len(back):
+        rest = np.setdiff1d(np.arange(len(after)), back)
+        merged = _concatenate(after.take(rest), retry.take(np.flatnonzero(better)))
+        after = merged.take(np.argsort(np.concatenate([rest, back]), kind="stable"))
+    return dataclasses.replace(after, extra={**after.extra, "held": held})
 
 
 def _concatenate(a: Pool, b: Pool) -> Pool:
