@@ -546,7 +546,7 @@ def test_mstep_guard_keeps_the_previous_latent_of_a_proposal_whose_new_one_lost_
     runs = {}
     for guard in (0.0, 0.5):
         profile = []
-        runs[guard] = _estimate(scene, prior, first, samples, SolverConfig(mstep_guard=guard), 1, None, _Timer(), 14,
+        runs[guard] = _estimate(scene, prior, first, samples, SolverConfig(mstep_guard=guard, phase1_steps=1), 1, None, _Timer(), 14,
                                 profile=profile)
         stats[guard] = profile[0]
     off, on = runs[0.0], runs[0.5]
@@ -568,10 +568,15 @@ def test_mstep_guard_keeps_the_previous_latent_of_a_proposal_whose_new_one_lost_
     assert on.extra["held"].tolist() == [False, True, False, False]
     # held once only: the same loss at the next step stands, as it would without the guard
     profile = []
-    again = _estimate(scene, prior, on, draw(on), SolverConfig(mstep_guard=0.5), 2, None, _Timer(), 14,
+    again = _estimate(scene, prior, on, draw(on), SolverConfig(mstep_guard=0.5, phase1_steps=1), 2, None, _Timer(), 14,
                       profile=profile)
     assert again.inliers[1] < 0.5 * on.inliers[1] and again.latent.scale[1] < 0.6 * on.latent.scale[1]
     assert profile[0]["guard_checked"] == 0 and not again.extra["held"].any()
+    # never in phase 1
+    profile = []
+    early = _estimate(scene, prior, first, samples, SolverConfig(mstep_guard=0.5, phase1_steps=2), 1, None, _Timer(),
+                      14, profile=profile)
+    assert early.latent.scale[1] == off.latent.scale[1] and "guard_checked" not in profile[0]
     with pytest.raises(ValueError, match="`mstep_guard`"):
         SolverConfig(mstep_guard=1.5)
 

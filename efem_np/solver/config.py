@@ -177,7 +177,7 @@ class SolverConfig:
         rest of the object beyond `mask_completion`'s band.
     mstep_guard : float
         Not in the authors' method (0, the default: off): a guard on the encoder, which stands in
-        for the M-step. A proposal whose new latent explains less than this share of the scene
+        for the M-step, in phase 2. A proposal whose new latent explains less than this share of the scene
         points its previous latent did (its inliers against the previous step's) is evaluated
         again with the previous latent, and keeps whichever of the two has more inliers, as a
         generalised EM step keeps only an update that does not lose. A proposal is held so at

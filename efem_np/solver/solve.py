@@ -162,7 +162,10 @@ def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_s
     with timer("estep"):
         out = e_step(scene, prior, pool, latent, samples, cfg, step, unavailable, last_step=last_step,
                      weightless=weightless, stats=stats)
-        if cfg.mstep_guard > 0 and pool.latent is not None and pool.inliers is not None:
+        # Phase 2 only: phase 1 narrows hundreds of proposals down, and holding those that lose
+        # there kept too many alive (README); a candidate that passed the first checks and dies
+        # in phase 2 is an object lost.
+        if cfg.mstep_guard > 0 and step >= cfg.phase1_steps and pool.latent is not None and pool.inliers is not None:
             out = _guard_mstep(scene, prior, pool, out, cfg, step, unavailable, last_step, weightless, stats)
     stats["estep_s"] = time.perf_counter() - start
     return out
