@@ -177,13 +177,13 @@ class SolverConfig:
         rest of the object beyond `mask_completion`'s band.
     mstep_guard : float
         Not in the authors' method (0, the default: off): a guard on the encoder, which stands in
-        for the M-step, in phase 2. A proposal whose new latent explains less than this share of the scene
-        points its previous latent did (its inliers against the previous step's) is evaluated
-        again with the previous latent, and keeps whichever of the two has more inliers, as a
-        generalised EM step keeps only an update that does not lose. A proposal is held so at
-        most one step in a row: one whose latent the encoder cannot reproduce step after step is
-        no fit. The encoder sometimes gives one draw of an object's points half its scale, and
-        the proposal then loses the object in one step and dies.
+        for the M-step, in phase 2. A proposal whose new latent explains less than this share of
+        the scene points its previous latent did (its inliers against the previous step's) is
+        evaluated again with the previous latent, and keeps whichever of the two has more
+        inliers, as a generalised EM step keeps only an update that does not lose. A proposal is
+        held so at most one step in a row: one whose latent the encoder cannot reproduce step
+        after step is no fit. The encoder sometimes gives one draw of an object's points half its
+        scale, and the proposal then loses the object in one step and dies.
     plane_weight : bool
         Not in the authors' method (True: theirs): whether points on the support planes take E-step
         weight. With False they take none: no M-step draws them, so the encoder only ever sees
