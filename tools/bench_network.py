@@ -23,7 +23,6 @@ for the same result; the speed ratio is the fair comparison, the GFLOP/s the eff
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import platform
@@ -99,7 +98,7 @@ def main(argv=None):
     if args.decoder_hidden is not None:
         if args.decoder_hidden < 1:
             ap.error(f"--decoder-hidden must be a positive width; got {args.decoder_hidden}")
-        cfg = dataclasses.replace(cfg, decoder_hidden=args.decoder_hidden)
+        cfg = cfg.replace(decoder_hidden=args.decoder_hidden)
         params = random_parameters(cfg, seed=0, dtype=np.float32)
         name = f"{name.split(' (')[0]} network, decoder width {args.decoder_hidden} (random weights)"
     rng = np.random.default_rng(1)

@@ -243,6 +243,21 @@ class Pool:
         return dataclasses.replace(self, support=support, latent=None if self.latent is None else self.latent[rows],
                                    extra=extra, **per_entry, **per_row)
 
+    @staticmethod
+    def concatenate(a: "Pool", b: "Pool") -> "Pool":
+        """The proposals of `a`, then those of `b`: two pools of one prior after the same step."""
+        from ..nn.encoder import Latent
+
+        cat = lambda x, y: None if x is None else np.concatenate([x, y])  # noqa: E731
+        support = Ragged(np.concatenate([a.support.offsets, a.support.offsets[-1] + b.support.offsets[1:]]),
+                         np.concatenate([a.support.index, b.support.index]))
+        per_array = {k: cat(getattr(a, k), getattr(b, k))
+                     for k in ("ids", "weight", "sdf", "deg", "samples", "stationarity", "inliers")}
+        extra = {k: (list(v) + list(b.extra[k]) if isinstance(v, list) else np.concatenate([v, b.extra[k]]))
+                 for k, v in a.extra.items()}
+        latent = None if a.latent is None else Latent.concatenate([a.latent, b.latent])
+        return dataclasses.replace(a, support=support, latent=latent, extra=extra, **per_array)
+
 
 def init_pool(scene: Scene, available: np.ndarray, count: int, radius: float, crop: str, rng,
               prior_index: int, first_id: int, anchors_from: np.ndarray | None = None, crops=()) -> Pool:

@@ -48,7 +48,7 @@ from .config import SolverConfig
 from .estep import e_step
 from .joint import sample_joint
 from .mstep import encode_pool, sample_independent
-from .proposals import Pool, Ragged, Scene, init_pool
+from .proposals import Pool, Scene, init_pool
 from .reject import output_band, prepare_codebook, reject_pool
 from .removal import duplicate_keep, inclusion_keep, mask_matrix, remove_small, surface_overlap_keep
 from .support import adopt_components, complete_masks, component_crops, scene_support
@@ -203,24 +203,9 @@ def _guard_mstep(scene, prior, before: Pool, after: Pool, cfg, step, unavailable
     held[back] = True
     if len(back):
         rest = np.setdiff1d(np.arange(len(after)), back)
-        merged = _concatenate(after.take(rest), retry.take(np.flatnonzero(better)))
+        merged = Pool.concatenate(after.take(rest), retry.take(np.flatnonzero(better)))
         after = merged.take(np.argsort(np.concatenate([rest, back]), kind="stable"))
     return dataclasses.replace(after, extra={**after.extra, "held": held})
-
-
-def _concatenate(a: Pool, b: Pool) -> Pool:
-    """The proposals of `a`, then those of `b`: two pools of one prior after the same step."""
-    from ..nn.encoder import Latent
-
-    cat = lambda x, y: None if x is None else np.concatenate([x, y])  # noqa: E731
-    support = Ragged(np.concatenate([a.support.offsets, a.support.offsets[-1] + b.support.offsets[1:]]),
-                     np.concatenate([a.support.index, b.support.index]))
-    extra = {k: (list(v) + list(b.extra[k]) if isinstance(v, list) else np.concatenate([v, b.extra[k]]))
-             for k, v in a.extra.items()}
-    return dataclasses.replace(
-        a, ids=cat(a.ids, b.ids), support=support, weight=cat(a.weight, b.weight), sdf=cat(a.sdf, b.sdf),
-        deg=cat(a.deg, b.deg), samples=cat(a.samples, b.samples), stationarity=cat(a.stationarity, b.stationarity),
-        inliers=cat(a.inliers, b.inliers), latent=Latent.concatenate([a.latent, b.latent]), extra=extra)
 
 
 def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progress: bool = False,
