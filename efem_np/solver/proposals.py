@@ -185,6 +185,12 @@ class Scene:
         return ragged
 
 
+# Pool fields with one value per support entry, and with one value per proposal: what `take` and
+# `concatenate` carry along (the latent and `extra` have their own rules).
+_PER_ENTRY = ("weight", "sdf", "deg")
+_PER_ROW = ("ids", "samples", "stationarity", "inliers")
+
+
 @dataclass
 class Pool:
     """The active proposals of one prior.
@@ -235,10 +241,8 @@ class Pool:
         if rows.dtype == bool:
             rows = np.flatnonzero(rows)
         support, entries = self.support.take(rows)
-        per_entry = {k: (None if getattr(self, k) is None else getattr(self, k)[entries])
-                     for k in ("weight", "sdf", "deg")}
-        per_row = {k: (None if getattr(self, k) is None else getattr(self, k)[rows])
-                   for k in ("ids", "samples", "stationarity", "inliers")}
+        per_entry = {k: (None if getattr(self, k) is None else getattr(self, k)[entries]) for k in _PER_ENTRY}
+        per_row = {k: (None if getattr(self, k) is None else getattr(self, k)[rows]) for k in _PER_ROW}
         extra = {k: ([v[i] for i in rows] if isinstance(v, list) else v[rows]) for k, v in self.extra.items()}
         return dataclasses.replace(self, support=support, latent=None if self.latent is None else self.latent[rows],
                                    extra=extra, **per_entry, **per_row)
@@ -252,7 +256,7 @@ class Pool:
         support = Ragged(np.concatenate([a.support.offsets, a.support.offsets[-1] + b.support.offsets[1:]]),
                          np.concatenate([a.support.index, b.support.index]))
         per_array = {k: cat(getattr(a, k), getattr(b, k))
-                     for k in ("ids", "weight", "sdf", "deg", "samples", "stationarity", "inliers")}
+                     for k in _PER_ENTRY + _PER_ROW}
         extra = {k: (list(v) + list(b.extra[k]) if isinstance(v, list) else np.concatenate([v, b.extra[k]]))
                  for k, v in a.extra.items()}
         latent = None if a.latent is None else Latent.concatenate([a.latent, b.latent])
