@@ -577,6 +577,11 @@ def test_mstep_guard_keeps_the_previous_latent_of_a_proposal_whose_new_one_lost_
     early = _estimate(scene, prior, first, samples, SolverConfig(mstep_guard=0.5, phase1_steps=2), 1, None, _Timer(),
                       14, profile=profile)
     assert early.latent.scale[1] == off.latent.scale[1] and "guard_checked" not in profile[0]
+    # never at the last step, which makes the output masks
+    profile = []
+    last = _estimate(scene, prior, first, samples, SolverConfig(mstep_guard=0.5, phase1_steps=1), 1, None, _Timer(),
+                     1, profile=profile)
+    assert last.latent.scale[1] == off.latent.scale[1] and "guard_checked" not in profile[0]
     with pytest.raises(ValueError, match="`mstep_guard`"):
         SolverConfig(mstep_guard=1.5)
 

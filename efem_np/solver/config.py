@@ -182,7 +182,8 @@ class SolverConfig:
         evaluated again with the previous latent, and keeps whichever of the two has more
         inliers, as a generalised EM step keeps only an update that does not lose. A proposal is
         held so at most one step in a row: one whose latent the encoder cannot reproduce step
-        after step is no fit. The encoder sometimes gives one draw of an object's points half its
+        after step is no fit; and never at the last step, whose E-step makes the output masks
+        and which no later step can correct. The encoder sometimes gives one draw of an object's points half its
         scale, and the proposal then loses the object in one step and dies.
     plane_weight : bool
         Not in the authors' method (True: theirs): whether points on the support planes take E-step

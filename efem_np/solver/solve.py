@@ -164,8 +164,12 @@ def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_s
                      weightless=weightless, stats=stats)
         # Phase 2 only: phase 1 narrows hundreds of proposals down, and holding those that lose
         # there kept too many alive (README); a candidate that passed the first checks and dies
-        # in phase 2 is an object lost.
-        if cfg.mstep_guard > 0 and step >= cfg.phase1_steps and pool.latent is not None and pool.inliers is not None:
+        # in phase 2 is an object lost. Never at the last step: its E-step makes the output
+        # masks, so a latent held there is never tested again, and in a pile a latent that
+        # fewer points agree with can still be the better mask (neighbours' points count as
+        # inliers too).
+        if (cfg.mstep_guard > 0 and cfg.phase1_steps <= step < last_step and pool.latent is not None
+                and pool.inliers is not None):
             out = _guard_mstep(scene, prior, pool, out, cfg, step, unavailable, last_step, weightless, stats)
     stats["estep_s"] = time.perf_counter() - start
     return out
