@@ -183,8 +183,9 @@ class SolverConfig:
         inliers, as a generalised EM step keeps only an update that does not lose. A proposal is
         held so at most one step in a row: one whose latent the encoder cannot reproduce step
         after step is no fit; and never at the last step, whose E-step makes the output masks
-        and which no later step can correct. The encoder sometimes gives one draw of an object's points half its
-        scale, and the proposal then loses the object in one step and dies.
+        and which no later step can correct. The encoder sometimes gives one draw of an
+        object's points half its scale, and the proposal then loses the object in one step and
+        dies. On in the ``mug`` preset (0.5).
     plane_weight : bool
         Not in the authors' method (True: theirs): whether points on the support planes take E-step
         weight. With False they take none: no M-step draws them, so the encoder only ever sees
