@@ -179,7 +179,7 @@ def _guard_mstep(scene, prior, before: Pool, after: Pool, cfg, step, unavailable
                  stats) -> Pool:
     """`after`, with the proposals whose new latent lost its object (``SolverConfig.mstep_guard``)
     back on their previous latent where that explains more of the scene; ``extra["held"]`` marks
-    them, and a proposal held at the last step is not held again.
+    them, and a proposal held at the step before is not held again.
 
     The test is the inlier count (scene points within both weight thresholds), the E-step's own
     measure of how much of the scene a latent explains. S1 would favour the previous latent: the
