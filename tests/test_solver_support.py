@@ -7,7 +7,7 @@ import trimesh
 from efem_np.solver.config import SolverConfig
 from efem_np.solver.proposals import Pool, Ragged, Scene, init_pool
 from efem_np.solver.reject import _outside, planar_share, support_share
-from efem_np.solver.support import adopt_components, complete_masks, component_crops, scene_support
+from efem_np.solver.support import adopt_components, complete_masks, component_crops, scene_support, shed_support
 
 UP = np.array([0.0, 0.0, 1.0])
 
@@ -131,6 +131,58 @@ def test_completion_takes_the_attached_handle_but_not_the_table_or_the_neighbour
     again = [dict(candidates[0], mask=mug.copy())]
     complete_masks(scene, support, again, [cfg], blocked)
     assert not np.isin(again[0]["mask"], np.flatnonzero(blocked)).any()
+
+
+def top_disc(centre, radius, height, spacing=0.004):
+    axis = np.arange(-radius, radius + spacing / 2, spacing)
+    gx, gy = np.meshgrid(axis, axis, indexing="ij")
+    inside = gx.ravel() ** 2 + gy.ravel() ** 2 <= (radius - spacing / 2) ** 2
+    return np.c_[centre[0] + gx.ravel()[inside], centre[1] + gy.ravel()[inside], np.full(inside.sum(), height)]
+
+
+def test_mask_support_pieces_gives_masks_their_flat_tops_and_takes_the_table_ring_away():
+    rng = np.random.default_rng(3)
+    centres = [(-0.15, 0.0), (0.15, 0.0)]
+    walls = [cylinder_wall(c, 0.08, 0.1) for c in centres]
+    tops = [top_disc(c, 0.08, 0.1) for c in centres]      # two closed tops of one height: one plane
+    scene, labels = scene_of(table(rng), *walls, *tops)
+    radial = [np.c_[w[:, :2] - np.asarray(c), np.zeros(len(w))] for w, c in zip(walls, centres)]
+    normals = np.concatenate([np.tile(UP, (int((labels == -1).sum()), 1))]
+                             + [r / np.linalg.norm(r, axis=1, keepdims=True) for r in radial]
+                             + [np.tile(UP, (len(t), 1)) for t in tops])
+    scene = Scene(scene.points, normals.astype(np.float32))
+    on_top = (labels == 2) | (labels == 3)
+    cfg = SolverConfig(support_normal_angle=60.0, mask_completion=0.3, error_radius=0.15)
+    plain = scene_support(scene, cfg)
+    # the two tops hold the 5 % a support plane needs, each of them less
+    assert plain.on_plane[on_top].all() and plain.small_piece is None
+    assert np.array_equal(plain.large, plain.on_plane)
+    both = on_top.sum() / len(scene)
+    assert both >= cfg.support_plane_fraction > both / 2
+    cfg_on = cfg.replace(mask_support_pieces=True)
+    support = scene_support(scene, cfg_on)
+    assert np.array_equal(support.on_plane, plain.on_plane) and np.array_equal(support.component, plain.component)
+    assert np.array_equal(support.small_piece, on_top)
+    # the output band left the top out and took a ring of table about the base
+    base = np.linalg.norm(scene.points[:, :2] - np.asarray(centres[0]), axis=1)
+    ring = np.flatnonzero((labels == -1) & (base < 0.09))
+    wall = np.flatnonzero(labels == 0)
+    mesh = mesh_of_cylinder(centres[0], 0.08, 0.1)
+    for config, gets_top in ((cfg, False), (cfg_on, True)):
+        sup = scene_support(scene, config)
+        candidates = [dict(mask=np.union1d(wall, ring), score=0.9, scale=0.1, prior_index=0, mesh=mesh)]
+        complete_masks(scene, sup, candidates, [config], np.zeros(len(scene), bool))
+        shed_support(sup, candidates, [config])
+        got = candidates[0]["mask"]
+        assert set(wall) <= set(got)
+        assert set(np.flatnonzero(labels == 2)) <= set(got) if gets_top else not np.isin(got, np.flatnonzero(on_top)).any()
+        assert not np.isin(got, np.flatnonzero(labels == 3)).any()       # the other object's top stays out
+        assert np.isin(ring, got).any() != gets_top                      # the table ring is shed only with the switch
+        assert not np.isin(got, np.flatnonzero(labels == -1)).any() if gets_top else True
+    # a blocked top is never taken
+    candidates = [dict(mask=np.union1d(wall, ring), score=0.9, scale=0.1, prior_index=0, mesh=mesh)]
+    complete_masks(scene, support, candidates, [cfg_on], labels == 2)
+    assert not np.isin(candidates[0]["mask"], np.flatnonzero(labels == 2)).any()
 
 
 def test_adoption_takes_the_rest_of_an_object_standing_apart_and_nothing_of_a_shared_one():

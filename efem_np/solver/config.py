@@ -138,6 +138,12 @@ class SolverConfig:
         (`efem_np.geometry.find_planes`, ``piece_link``). Without it, the flat tops of two large
         objects of one height can make a "plane" of 5 % of the scene, and a third of each
         object's points are then support, out of its component and its completed mask.
+    mask_support_pieces : bool
+        Not in the authors' method (False: off): the fits see the support planes as before, but
+        mask completion may grow over the pieces of the planes after the first that hold under
+        `support_plane_fraction` of the scene each (the flat tops of objects of one height), and
+        every final mask then sheds the points of the other support pieces (the ring of table the
+        |sdf| band takes in about an object's base). `efem_np.solver.support.shed_support`.
     support_share_th : float
         Not in the authors' method (1, the default: off): the last rejection stage of an episode
         rejects a proposal when more than this share of its output mask (|sdf| < `output_sdf_th`
@@ -278,6 +284,7 @@ class SolverConfig:
     component_link: float = 2.5
     component_seeds: bool = False
     support_plane_pieces: bool = False
+    mask_support_pieces: bool = False
     mask_completion: float = 0.0
     adopt_component_share: float = 1.0
     mstep_guard: float = 0.0
@@ -328,7 +335,7 @@ class SolverConfig:
             v = getattr(self, f.name)
             if f.type == "float" and (isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0):
                 bad(f.name, f"expected a number >= 0, got {v!r}")
-        for key in ("component_seeds", "support_plane_pieces", "plane_weight", "gradient_band"):
+        for key in ("component_seeds", "support_plane_pieces", "mask_support_pieces", "plane_weight", "gradient_band"):
             if not isinstance(getattr(self, key), bool):
                 bad(key, f"expected true or false, got {getattr(self, key)!r}")
         for key in ("init_radius", "error_radius", "anchor_plane_distance", "support_plane_distance"):

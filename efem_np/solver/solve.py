@@ -51,7 +51,7 @@ from .mstep import encode_pool, sample_independent
 from .proposals import Pool, Scene, init_pool
 from .reject import output_band, prepare_codebook, reject_pool
 from .removal import duplicate_keep, inclusion_keep, mask_matrix, remove_small, surface_overlap_keep
-from .support import adopt_components, complete_masks, component_crops, scene_support
+from .support import adopt_components, complete_masks, component_crops, scene_support, shed_support
 
 __all__ = ["SolverResult", "solve"]
 
@@ -277,7 +277,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
         anchors_from.append(planes[key])
     support = None   # one per scene: the first prior that uses it sets the plane and link settings
     uses_support = [c.component_seeds or c.mask_completion > 0 or c.adopt_component_share < 1
-                    or not c.plane_weight or c.support_share_th < 1 for c in configs]
+                    or not c.plane_weight or c.support_share_th < 1 or c.mask_support_pieces for c in configs]
     if any(uses_support):
         with timer("support"):
             support = scene_support(scene, configs[uses_support.index(True)])
@@ -382,6 +382,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
                 if support is not None:
                     complete_masks(scene, support, candidates, configs, assigned)
                     adopt_components(scene, support, candidates, configs, assigned)
+                    shed_support(support, candidates, configs)
                 for c in candidates:
                     accepted.append(c)
                     assigned[c["mask"]] = True

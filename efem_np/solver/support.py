@@ -1,9 +1,9 @@
 """The scene's support planes and what hangs together off them: component seeds, mask completion and
-component adoption.
+component adoption, and the masks' share of the support planes.
 
 None is in the authors' method; all are switches of `SolverConfig` (``component_seeds``,
-``mask_completion``, ``adopt_component_share``), and all start from the same two facts about a
-scene, computed once:
+``mask_completion``, ``adopt_component_share``, ``mask_support_pieces``), and all start from the
+same two facts about a scene, computed once:
 
 - the **support planes** (`efem_np.geometry.find_planes`: the largest plane, then further ones that
   hold ``support_plane_fraction`` of the scene), whose points belong to no object;
@@ -17,8 +17,8 @@ prior fitted to that part can shrink to nothing before EM grows it.
 
 **Mask completion** grows each output mask, most confident instance first, over the points that
 are connected to it and lie within ``mask_completion`` (canonical units, times the instance's
-scale) of its reconstructed surface, never onto the support planes, another instance's mask or an
-earlier instance's growth. A prior that reconstructs a mug without its handle leaves the handle's
+scale) of its reconstructed surface, never onto the support planes (with ``mask_support_pieces``,
+their large pieces), another instance's mask or an earlier instance's growth. A prior that reconstructs a mug without its handle leaves the handle's
 points outside the |sdf| band of the output mask; they are still attached to the mug.
 
 **Component adoption** then gives a mask the whole of a component it already holds more than
@@ -27,6 +27,15 @@ points outside the |sdf| band of the output mask; they are still attached to the
 that object; where its reconstruction is off (too small, tilted) the rest of the object lies beyond
 any band about the surface, yet the component says where the object ends. Touching objects share a
 component, and as soon as a second instance holds part of it nothing is adopted.
+
+**Masks and the support planes** (``mask_support_pieces``). A support plane after the first can be
+made of the flat tops of objects of one height (closed or filled mugs, cans), each top a small
+piece of it; the output band misses the middle of such a top, which lies far from the prior's open
+rim, and mask completion would not grow onto a support plane. With the switch, completion may grow
+over the pieces of the later planes that hold under ``support_plane_fraction`` of the scene each,
+and every mask then sheds the points of the large pieces: the ring of table about an object's base
+that the |sdf| band takes in, a strip of box wall or shelf board. The fits are unchanged; only the
+masks are.
 """
 
 from __future__ import annotations
@@ -38,7 +47,8 @@ import numpy as np
 from .config import SolverConfig
 from .proposals import Scene
 
-__all__ = ["SceneSupport", "scene_support", "component_crops", "complete_masks", "adopt_components"]
+__all__ = ["SceneSupport", "scene_support", "component_crops", "complete_masks", "adopt_components",
+           "shed_support"]
 
 
 @dataclass
@@ -52,11 +62,20 @@ class SceneSupport:
         Connected component of every point off the planes, -1 on them.
     link : float
         The linking distance (the scene's units).
+    small_piece : (N,) bool, optional
+        The points of the planes after the first that lie in connected pieces of under
+        ``support_plane_fraction`` of the scene (found only with ``mask_support_pieces``).
     """
 
     on_plane: np.ndarray
     component: np.ndarray
     link: float
+    small_piece: np.ndarray | None = None
+
+    @property
+    def large(self) -> np.ndarray:
+        """(N,) bool: the support points outside `small_piece`."""
+        return self.on_plane if self.small_piece is None else self.on_plane & ~self.small_piece
 
 
 def _members(labels: np.ndarray) -> dict:
@@ -78,7 +97,17 @@ def scene_support(scene: Scene, cfg: SolverConfig) -> SceneSupport:
     component = np.full(len(scene), -1, np.int64)
     off = np.flatnonzero(~on_plane)
     component[off] = connected_components(scene.points[off], link)
-    return SceneSupport(on_plane, component, float(link))
+    small_piece = None
+    if cfg.mask_support_pieces:
+        # the same seed gives the same first plane; the later planes' points are pieced together
+        first = find_planes(scene.points, max_planes=1, distance=cfg.support_plane_distance, min_fraction=0.0,
+                            always_first=True, normals=scene.normals, max_angle=cfg.support_normal_angle)
+        later = np.flatnonzero(on_plane & ~first)
+        small_piece = np.zeros(len(scene), bool)
+        if len(later):
+            piece = connected_components(scene.points[later], link)
+            small_piece[later] = (np.bincount(piece) < cfg.support_plane_fraction * len(scene))[piece]
+    return SceneSupport(on_plane, component, float(link), small_piece)
 
 
 def component_crops(scene: Scene, support: SceneSupport, available: np.ndarray, cfg: SolverConfig) -> list:
@@ -115,7 +144,7 @@ def complete_masks(scene: Scene, support: SceneSupport, candidates: list, config
     original = np.zeros(len(scene), np.int64) - 1
     for j, c in enumerate(candidates):
         original[c["mask"]] = j
-    taken = blocked | support.on_plane
+    taken = blocked.copy()
     tree = None
     for j in np.argsort([-c["score"] for c in candidates], kind="stable"):
         c = candidates[j]
@@ -128,7 +157,8 @@ def complete_masks(scene: Scene, support: SceneSupport, candidates: list, config
         centre = vertices.mean(axis=0)
         reach = float(np.sqrt(((vertices - centre) ** 2).sum(axis=1)).max()) + band
         near = tree.query(centre, reach)
-        near = near[~taken[near] & ((original[near] == -1) | (original[near] == j))]
+        plane = support.large if configs[c["prior_index"]].mask_support_pieces else support.on_plane
+        near = near[~taken[near] & ~plane[near] & ((original[near] == -1) | (original[near] == j))]
         if len(near):
             _, dist = nearest(vertices, scene.points[near])
             near = near[dist < band]
@@ -174,3 +204,11 @@ def adopt_components(scene: Scene, support: SceneSupport, candidates: list, conf
             new = members[h == -1]
             c["mask"] = np.union1d(c["mask"], new)
             holder[new] = j
+
+
+def shed_support(support: SceneSupport, candidates: list, configs) -> None:
+    """Take the points of the large support pieces (`SceneSupport.large`) out of the ``mask`` of every
+    candidate whose prior has ``mask_support_pieces``, in place (see the module docstring)."""
+    for c in candidates:
+        if configs[c["prior_index"]].mask_support_pieces and len(c["mask"]):
+            c["mask"] = c["mask"][~support.large[c["mask"]]]
