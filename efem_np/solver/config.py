@@ -143,7 +143,8 @@ class SolverConfig:
         mask completion may grow over the pieces of the planes after the first that hold under
         `support_plane_fraction` of the scene each (the flat tops of objects of one height), and
         every final mask then sheds the points of the other support pieces (the ring of table the
-        |sdf| band takes in about an object's base). `efem_np.solver.support.shed_support`.
+        |sdf| band takes in about an object's base). `efem_np.solver.support.shed_support`. On
+        in the mug preset.
     support_share_th : float
         Not in the authors' method (1, the default: off): the last rejection stage of an episode
         rejects a proposal when more than this share of its output mask (|sdf| < `output_sdf_th`
