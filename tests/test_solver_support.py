@@ -175,10 +175,13 @@ def test_mask_support_pieces_gives_masks_their_flat_tops_and_takes_the_table_rin
         shed_support(sup, candidates, [config])
         got = candidates[0]["mask"]
         assert set(wall) <= set(got)
-        assert set(np.flatnonzero(labels == 2)) <= set(got) if gets_top else not np.isin(got, np.flatnonzero(on_top)).any()
         assert not np.isin(got, np.flatnonzero(labels == 3)).any()       # the other object's top stays out
-        assert np.isin(ring, got).any() != gets_top                      # the table ring is shed only with the switch
-        assert not np.isin(got, np.flatnonzero(labels == -1)).any() if gets_top else True
+        if gets_top:                                                     # its own top in, no table point
+            assert set(np.flatnonzero(labels == 2)) <= set(got)
+            assert not np.isin(got, np.flatnonzero(labels == -1)).any()
+        else:                                                            # no top, and the ring stays
+            assert not np.isin(got, np.flatnonzero(on_top)).any()
+            assert np.isin(ring, got).all()
     # a blocked top is never taken
     candidates = [dict(mask=np.union1d(wall, ring), score=0.9, scale=0.1, prior_index=0, mesh=mesh)]
     complete_masks(scene, support, candidates, [cfg_on], labels == 2)

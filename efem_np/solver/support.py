@@ -18,8 +18,9 @@ prior fitted to that part can shrink to nothing before EM grows it.
 **Mask completion** grows each output mask, most confident instance first, over the points that
 are connected to it and lie within ``mask_completion`` (canonical units, times the instance's
 scale) of its reconstructed surface, never onto the support planes (with ``mask_support_pieces``,
-their large pieces), another instance's mask or an earlier instance's growth. A prior that reconstructs a mug without its handle leaves the handle's
-points outside the |sdf| band of the output mask; they are still attached to the mug.
+their large pieces), another instance's mask or an earlier instance's growth. A prior that
+reconstructs a mug without its handle leaves the handle's points outside the |sdf| band of the
+output mask; they are still attached to the mug.
 
 **Component adoption** then gives a mask the whole of a component it already holds more than
 ``adopt_component_share`` of, when no other instance holds any of it and it could be one object
