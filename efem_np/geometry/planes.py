@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["find_planes"]
+__all__ = ["find_planes", "large_pieces"]
 
 
 def _refit_plane(points: np.ndarray, inliers: np.ndarray, distance: float, rounds: int = 3,
@@ -38,7 +38,7 @@ def _refit_plane(points: np.ndarray, inliers: np.ndarray, distance: float, round
 
 def find_planes(points, *, max_planes: int, distance: float, min_fraction: float, always_first: bool = False,
                 ransac_n: int = 3, iterations: int = 1000, seed: int = 0, normals=None,
-                max_angle: float = 90.0, piece_link: float = 0.0) -> np.ndarray:
+                max_angle: float = 90.0, piece_link: float = 0.0, return_labels: bool = False) -> np.ndarray:
     """Which points lie on the scene's dominant planes.
 
     Parameters
@@ -70,10 +70,13 @@ def find_planes(points, *, max_planes: int, distance: float, min_fraction: float
         its other inliers are set aside, and a plane with no such piece is passed over. The flat
         tops of two tall objects of one height lie on one plane, which can hold `min_fraction` of
         the scene in two pieces that are both parts of objects; a wall or a shelf board is one piece.
+    return_labels : bool
+        Return each point's plane (0 the first kept, 1 the next, ...; -1 on none) instead of the
+        mask, so a caller can tell the first plane from the later ones without a second search.
 
     Returns
     -------
-    (N,) bool
+    (N,) bool, or (N,) int64 with `return_labels`
     """
     import open3d as o3d
 
@@ -85,11 +88,12 @@ def find_planes(points, *, max_planes: int, distance: float, min_fraction: float
         if nrm.shape != pts.shape:
             raise ValueError(f"The parameter `normals` must have the shape of `points` {pts.shape}; got {nrm.shape}")
         facing = (nrm, float(np.cos(np.radians(max_angle))))
-    on_plane = np.zeros(n, bool)
+    labels = np.full(n, -1, np.int64)
     set_aside = np.zeros(n, bool)
+    kept = 0
     o3d.utility.random.seed(int(seed))
     for p in range(int(max_planes)):
-        idx = np.flatnonzero(~on_plane & ~set_aside)
+        idx = np.flatnonzero((labels < 0) & ~set_aside)
         if len(idx) < max(ransac_n, 3):
             break
         pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[idx]))
@@ -106,16 +110,17 @@ def find_planes(points, *, max_planes: int, distance: float, min_fraction: float
                 continue
             break
         if piece_link > 0 and not (always_first and p == 0):
-            keep = _large_pieces(pts[idx[inliers]], float(piece_link), min_fraction * n)
+            keep = large_pieces(pts[idx[inliers]], float(piece_link), min_fraction * n)
             set_aside[idx[inliers[~keep]]] = True
             if not keep.any():
                 continue
             inliers = inliers[keep]
-        on_plane[idx[inliers]] = True
-    return on_plane
+        labels[idx[inliers]] = kept
+        kept += 1
+    return labels if return_labels else labels >= 0
 
 
-def _large_pieces(points: np.ndarray, link: float, min_count: float) -> np.ndarray:
+def large_pieces(points: np.ndarray, link: float, min_count: float) -> np.ndarray:
     """Which points belong to a connected piece (steps under `link`) of at least `min_count` points."""
     from .neighbors import connected_components
 

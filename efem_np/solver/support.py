@@ -90,24 +90,23 @@ def _members(labels: np.ndarray) -> dict:
 def scene_support(scene: Scene, cfg: SolverConfig) -> SceneSupport:
     """Planes and components of `scene` under `cfg`'s ``support_*`` and ``component_link``."""
     from ..geometry import connected_components, find_planes, point_spacing
+    from ..geometry.planes import large_pieces
 
     link = cfg.component_link * point_spacing(scene.points)
-    on_plane = find_planes(scene.points, max_planes=cfg.support_planes, distance=cfg.support_plane_distance,
-                           min_fraction=cfg.support_plane_fraction, always_first=True, normals=scene.normals,
-                           max_angle=cfg.support_normal_angle, piece_link=link if cfg.support_plane_pieces else 0.0)
+    plane = find_planes(scene.points, max_planes=cfg.support_planes, distance=cfg.support_plane_distance,
+                        min_fraction=cfg.support_plane_fraction, always_first=True, normals=scene.normals,
+                        max_angle=cfg.support_normal_angle, piece_link=link if cfg.support_plane_pieces else 0.0,
+                        return_labels=True)
+    on_plane = plane >= 0
     component = np.full(len(scene), -1, np.int64)
     off = np.flatnonzero(~on_plane)
     component[off] = connected_components(scene.points[off], link)
     small_piece = None
     if cfg.mask_support_pieces:
-        # the same seed gives the same first plane; the later planes' points are pieced together
-        first = find_planes(scene.points, max_planes=1, distance=cfg.support_plane_distance, min_fraction=0.0,
-                            always_first=True, normals=scene.normals, max_angle=cfg.support_normal_angle)
-        later = np.flatnonzero(on_plane & ~first)
+        later = np.flatnonzero(plane > 0)
         small_piece = np.zeros(len(scene), bool)
         if len(later):
-            piece = connected_components(scene.points[later], link)
-            small_piece[later] = (np.bincount(piece) < cfg.support_plane_fraction * len(scene))[piece]
+            small_piece[later] = ~large_pieces(scene.points[later], link, cfg.support_plane_fraction * len(scene))
     return SceneSupport(on_plane, component, float(link), small_piece)
 
 
@@ -146,6 +145,7 @@ def complete_masks(scene: Scene, support: SceneSupport, candidates: list, config
     for j, c in enumerate(candidates):
         original[c["mask"]] = j
     taken = blocked.copy()
+    large = support.large
     tree = None
     for j in np.argsort([-c["score"] for c in candidates], kind="stable"):
         c = candidates[j]
@@ -158,7 +158,7 @@ def complete_masks(scene: Scene, support: SceneSupport, candidates: list, config
         centre = vertices.mean(axis=0)
         reach = float(np.sqrt(((vertices - centre) ** 2).sum(axis=1)).max()) + band
         near = tree.query(centre, reach)
-        plane = support.large if configs[c["prior_index"]].mask_support_pieces else support.on_plane
+        plane = large if configs[c["prior_index"]].mask_support_pieces else support.on_plane
         near = near[~taken[near] & ~plane[near] & ((original[near] == -1) | (original[near] == j))]
         if len(near):
             _, dist = nearest(vertices, scene.points[near])
@@ -210,6 +210,7 @@ def adopt_components(scene: Scene, support: SceneSupport, candidates: list, conf
 def shed_support(support: SceneSupport, candidates: list, configs) -> None:
     """Take the points of the large support pieces (`SceneSupport.large`) out of the ``mask`` of every
     candidate whose prior has ``mask_support_pieces``, in place (see the module docstring)."""
+    large = support.large
     for c in candidates:
         if configs[c["prior_index"]].mask_support_pieces and len(c["mask"]):
-            c["mask"] = c["mask"][~support.large[c["mask"]]]
+            c["mask"] = c["mask"][~large[c["mask"]]]
