@@ -45,6 +45,7 @@ support_normal_angle: 60     # a support plane's points face along its normal: a
 planar_share_th: 0.6         # not the authors': a fit whose mask lies mostly on one plane (a shelf board or side panel) is rejected
 mask_completion: 0.3         # not the authors': masks grow over attached points this near the reconstruction
 adopt_component_share: 0.5   # not the authors': a mask holding most of a component no other instance touches takes all of it
+mask_support_pieces: true    # not the authors': masks take objects' flat tops (small pieces of a later support plane) and shed the table ring
 gradient_band: true           # speed, same result: SDF gradients only where |sdf| is near enough for an angle to count
 screen_cell: 0.05            # speed, same result where the margin holds: a point's own SDF only where its
 screen_lipschitz: 6          #   cube's representative cannot rule it out (the README says how this bound was chosen)
