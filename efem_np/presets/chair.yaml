@@ -45,3 +45,4 @@ component_seeds: true        # not the authors': one extra proposal per object s
 support_normal_angle: 60     # a support plane's points face along its normal: chair feet are not the floor
 mask_completion: 0.3         # not the authors': masks grow over attached points this near the reconstruction
 adopt_component_share: 0.5   # not the authors': a mask holding most of a component no other instance touches takes all of it
+mask_support_pieces: true    # not the authors': masks take objects' flat tops (small pieces of a later support plane) and shed the floor ring

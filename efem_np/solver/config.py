@@ -144,7 +144,7 @@ class SolverConfig:
         `support_plane_fraction` of the scene each (the flat tops of objects of one height), and
         every final mask then sheds the points of the other support pieces (the ring of table the
         |sdf| band takes in about an object's base). `efem_np.solver.support.shed_support`. On
-        in the mug and kitchen presets.
+        in the mug, kitchen and chair presets.
     support_share_th : float
         Not in the authors' method (1, the default: off): the last rejection stage of an episode
         rejects a proposal when more than this share of its output mask (|sdf| < `output_sdf_th`
