@@ -134,6 +134,7 @@ def test_completion_takes_the_attached_handle_but_not_the_table_or_the_neighbour
 
 
 def top_disc(centre, radius, height, spacing=0.004):
+    """The flat, closed top of an upright cylinder at `height`, sampled on a grid of `spacing`."""
     axis = np.arange(-radius, radius + spacing / 2, spacing)
     gx, gy = np.meshgrid(axis, axis, indexing="ij")
     inside = gx.ravel() ** 2 + gy.ravel() ** 2 <= (radius - spacing / 2) ** 2
