@@ -789,6 +789,55 @@ def test_levers_train_log_their_terms_and_resume_old_checkpoints(caches, tmp_pat
     assert more.iterations == 4
 
 
+def test_moving_average_is_scored_exported_and_resumed(caches, tmp_path):
+    train_cache, val_cache = caches
+    decay = 0.6
+    plain = tiny_cfg(iterations=6, val_every=3, codebook_points=200)
+    cfg = plain.replace(ema_decay=decay)
+    # the average does not change the trajectory: the raw parameters equal a run without it
+    base = train(train_cache, val_cache, tmp_path / "plain", plain, progress=False, threads=1, export=False)
+    whole = train(train_cache, val_cache, tmp_path / "whole", cfg, progress=False, threads=1)
+    a, b = load_checkpoint(base.checkpoint_path), load_checkpoint(whole.checkpoint_path)
+    for k, v in a["model"].items():
+        assert torch.equal(v, b["model"][k]), k
+    # the average, recomputed from the raw parameters of every iteration (one-iteration runs, resumed)
+    steps = []
+    for n in range(7):
+        r = train(train_cache, None, tmp_path / "steps", plain.replace(iterations=n), progress=False, threads=1,
+                  export=False)
+        steps.append(load_checkpoint(r.checkpoint_path)["model"])
+    for k, v in b["ema_model"].items():
+        expect = steps[0][k].double()
+        for st in steps[1:]:
+            expect = decay * expect + (1 - decay) * st[k].double()
+        torch.testing.assert_close(v.double(), expect, rtol=1e-5, atol=1e-6)
+    assert any(not torch.equal(v, b["model"][k]) for k, v in b["ema_model"].items())  # not the raw parameters
+    # validation scores the average and logs the raw parameters' IoU beside it
+    lines = [json.loads(x) for x in whole.log_path.read_text().splitlines() if '"val"' in x]
+    assert [l["iteration"] for l in lines] == [0, 3, 6] and all(0 <= l["iou_raw"] <= 1 for l in lines)
+    assert lines[0]["iou"] == lines[0]["iou_raw"]  # the average starts at the first parameters
+    assert lines[-1]["iou_raw"] == pytest.approx([v for i, v in base.val_history if i == 6][0])
+    # resumed halfway, the average continues exactly
+    train(train_cache, val_cache, tmp_path / "part", cfg.replace(iterations=3), progress=False, threads=1, export=False)
+    rest = train(train_cache, val_cache, tmp_path / "part", cfg, progress=False, threads=1, export=False)
+    c = load_checkpoint(rest.checkpoint_path)
+    for k, v in b["ema_model"].items():
+        assert torch.equal(v, c["ema_model"][k]), k
+    # the checkpoint exports its average on request, and a run without one says so
+    avg = load_weights(export_checkpoint(whole.checkpoint_path, train_cache, tmp_path / "ema.npz", model="ema"))
+    model = ShapePriorNet(cfg.network)
+    model.load_state_dict(b["ema_model"])
+    for k, v in export_numpy(model).items():
+        np.testing.assert_array_equal(avg.params[k], v)
+    assert avg.training_card["val_iou"]["final"] == pytest.approx(lines[-1]["iou"])
+    raw = load_weights(export_checkpoint(whole.checkpoint_path, train_cache, tmp_path / "raw.npz"))
+    assert raw.training_card["val_iou"]["final"] is None  # validation scored the average, not these
+    with pytest.raises(ValueError, match="no moving average"):
+        export_checkpoint(base.checkpoint_path, train_cache, tmp_path / "x.npz", model="ema")
+    with pytest.raises(ValueError, match="ema_decay"):
+        plain.replace(ema_decay=1.0)
+
+
 def test_near_band_draws_near_queries_from_the_band_only(caches):
     train_cache, _ = caches
     shape = train_cache.items[0]

@@ -17,8 +17,9 @@ def main(argv=None):
     p.add_argument("checkpoint", help="a checkpoint.pt written by efem-np train")
     p.add_argument("cache", help="the run's training cache (the codebook is built from it)")
     p.add_argument("out", help="the .npz to write")
-    p.add_argument("--model", choices=("current", "best"), default="current",
-                   help="the checkpoint iteration's model (default) or the best by validation IoU so far")
+    p.add_argument("--model", choices=("current", "best", "ema"), default="current",
+                   help="the checkpoint iteration's model (default), the best by validation IoU so far, or the "
+                        "moving average of the parameters (runs with ema_decay > 0)")
     p.add_argument("--val-cache", help="the run's validation cache (recorded in the card)")
     args = p.parse_args(argv)
     from efem_np.train.checkpoint import export_checkpoint

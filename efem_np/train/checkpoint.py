@@ -122,27 +122,33 @@ def export_checkpoint(checkpoint, cache_dir, weights_path, *, model: str = "curr
         The run's training cache (the codebook is built from it; the card records it).
     weights_path : path
         The ``.npz`` to write (atomically).
-    model : {"current", "best"}
-        The model of the checkpoint's iteration, or the best by validation IoU up to it.
+    model : {"current", "best", "ema"}
+        The model of the checkpoint's iteration, the best by validation IoU up to it, or the
+        moving average of the parameters at the checkpoint's iteration (runs with
+        `TrainConfig.ema_decay` > 0; ``current`` is then the raw parameters).
     val_cache_dir : path, optional
         The run's validation cache, recorded in the card only.
     """
-    if model not in ("current", "best"):
-        raise ValueError(f"The parameter `model` must be 'current' or 'best'; got {model!r}")
+    if model not in ("current", "best", "ema"):
+        raise ValueError(f"The parameter `model` must be 'current', 'best' or 'ema'; got {model!r}")
     ckpt = load_checkpoint(checkpoint)
     cfg = TrainConfig.from_dict(ckpt["train_config"])
     net = with_scale_factor(ShapePriorNet(cfg.network), float(ckpt.get("scale_factor", cfg.network.scale_factor)))
-    net.load_state_dict(ckpt["model"])
+    if model == "ema" and ckpt.get("ema_model") is None:
+        raise ValueError(f"checkpoint {checkpoint} holds no moving average (the run had ema_decay 0)")
+    net.load_state_dict(ckpt["ema_model"] if model == "ema" else ckpt["model"])
     if model == "best" and ckpt.get("best_model") is None:
         raise ValueError(f"checkpoint {checkpoint} holds no best model (the run had no validation)")
     state = {k: ckpt[k] for k in ("iteration", "best_iou", "best_iteration", "best_model", "last_iou", "elapsed_s",
                                   "history", "val_history", "skipped") if k in ckpt}
     state.setdefault("init_from", ckpt.get("init_from"))
-    if model == "current":
+    if model in ("current", "ema"):
         state["best_model"] = None
-        # the card's "final" IoU must be this model's: the last validation, if it was of this iteration
+        # the card's "final" IoU must be this model's: the last validation, if it was of this
+        # iteration (with a moving average, validation scored the average, so "current" has none)
         vh = state.get("val_history") or []
-        state["last_iou"] = vh[-1][1] if vh and vh[-1][0] == state["iteration"] else None
+        scored = model == "ema" or not cfg.ema_decay > 0
+        state["last_iou"] = vh[-1][1] if scored and vh and vh[-1][0] == state["iteration"] else None
     train_cache = open_cache(cache_dir)
     val_cache = open_cache(val_cache_dir) if val_cache_dir is not None else None
     n_val = 0 if val_cache is None else min(len(val_cache), cfg.val_max_shapes or len(val_cache))

@@ -81,6 +81,13 @@ class TrainConfig:
     clean_iterations : int
         The first this many iterations draw examples without augmentation v1 (a curriculum from
         clean views to the authors' augmentation; 0 = the authors' recipe).
+    ema_decay : float
+        When > 0, an exponential moving average of the parameters (``ema ← d·ema + (1 − d)·θ``
+        after every step, started from the run's first parameters) is what validation scores,
+        what the best model is chosen from and what is exported; the raw parameters' IoU is
+        logged beside it (``iou_raw``). Not the authors'. Why: the validation IoU of one run
+        swings by 0.1–0.2 between validations while its training loss is flat, the mark of
+        parameters that wander about a minimum; their average sits nearer its middle. 0 = off.
     loss_threshold, near_weight, far_weight : float
         Error-weighted L1: weight `near_weight` where ``|err| < loss_threshold``, else `far_weight`.
     loss_clip, grad_clip : float
@@ -150,6 +157,7 @@ class TrainConfig:
     sign_margin: float = 0.01
     w_consistency: float = 0.0
     clean_iterations: int = 0
+    ema_decay: float = 0.0
     loss_threshold: float = 0.1
     near_weight: float = 1.0
     far_weight: float = 0.5
@@ -207,6 +215,8 @@ class TrainConfig:
         for name in ("w_sign", "w_consistency", "clean_iterations"):
             if not float(getattr(self, name)) >= 0:
                 bad(f"`{name}` must be >= 0, got {getattr(self, name)}")
+        if not 0 <= float(self.ema_decay) < 1:
+            bad(f"`ema_decay` must lie in [0, 1), got {self.ema_decay}")
         if self.w_consistency > 0 and self.batch_size < 2:
             bad(f"`w_consistency` > 0 needs `batch_size` >= 2 (pairs of samplings), got {self.batch_size}")
         for name in ("loss_clip", "grad_clip", "loss_threshold", "sign_margin"):

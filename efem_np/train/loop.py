@@ -40,11 +40,13 @@ Choices beyond the authors' code (see the docstrings for the details):
   straddle two epochs (batches are also formed when there are fewer shapes than the batch size);
 - optional levers, all off by default and measured by ``tools/bench_convergence.py``: a sign
   term, a view-consistency term over pairs of samplings, clean views first, near-surface queries
-  from a thin band (`AugmentConfig.near_band`); and training on a CUDA device.
+  from a thin band (`AugmentConfig.near_band`), a moving average of the parameters as the model
+  that is validated and exported (`TrainConfig.ema_decay`); and training on a CUDA device.
 """
 
 from __future__ import annotations
 
+import copy
 import json
 import pathlib
 import time
@@ -271,7 +273,7 @@ def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_lim
     state = {"iteration": 0, "best_iou": None, "best_iteration": None, "best_model": None, "last_iou": None,
              "elapsed_s": 0.0, "history": [], "val_history": [], "skipped": 0, "window": [],
              "val_s": 0.0, "checkpoint_s": 0.0, "scale_factor": float(cfg.network.scale_factor),
-             "init_from": None}
+             "init_from": None, "ema_model": None}
     classes = shape_classes(cache_names(train_cache)) if cfg.balanced_classes else None
     stream = ShapeStream(len(shapes), cfg.batch_size, cfg.seed, classes)
     if resume and ckpt_path.exists():
@@ -300,6 +302,7 @@ def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_lim
     _to_device(model, optimizer, device)
     model.train()
     enc_params, dec_params = list(model.encoder.parameters()), list(model.decoder.parameters())
+    ema = _MovingAverage(model, cfg.ema_decay, state) if cfg.ema_decay > 0 else None
 
     def checkpoint():
         t = time.monotonic()
@@ -308,13 +311,15 @@ def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_lim
 
     def validate():
         t = time.monotonic()
-        iou = _validate(model, val)
+        scored = model if ema is None else ema.model()
+        iou = _validate(scored, val)
+        raw = {} if ema is None else {"iou_raw": _validate(model, val)}
         state["last_iou"] = iou
         state["val_history"].append([state["iteration"], iou])
         if state["best_iou"] is None or iou > state["best_iou"]:
             state["best_iou"], state["best_iteration"] = iou, state["iteration"]
-            state["best_model"] = {k: v.detach().to("cpu", copy=True) for k, v in model.state_dict().items()}
-        _log(log_path, {"event": "val", "iteration": state["iteration"], "iou": iou,
+            state["best_model"] = {k: v.detach().to("cpu", copy=True) for k, v in scored.state_dict().items()}
+        _log(log_path, {"event": "val", "iteration": state["iteration"], "iou": iou, **raw,
                         "time_s": state["elapsed_s"] + (time.monotonic() - t_session)})
         state["val_s"] = time.monotonic() - t
 
@@ -356,6 +361,8 @@ def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_lim
                 torch.nn.utils.clip_grad_norm_(enc_params, cfg.grad_clip)
                 torch.nn.utils.clip_grad_norm_(dec_params, cfg.grad_clip)
                 optimizer.step()
+                if ema is not None:
+                    ema.update(model)
             else:
                 state["skipped"] += 1
             state["iteration"] = it + 1
@@ -397,6 +404,8 @@ def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_lim
         state["elapsed_s"] += time.monotonic() - t_session
         t_session = time.monotonic()
         _to_device(model, optimizer, torch.device("cpu"))  # validation, checkpoint and export below are CPU work
+        if ema is not None:
+            ema.to(torch.device("cpu"))
     if val and (not state["val_history"] or state["val_history"][-1][0] != state["iteration"]):
         validate()
         state["elapsed_s"] += time.monotonic() - t_session
@@ -409,12 +418,53 @@ def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_lim
 
     written = None
     if export:
-        written = export_run(model, state, cfg, weights_path, train_cache, cache_dir, val_cache, val_cache_dir,
+        written = export_run(model if ema is None else ema.model(), state, cfg, weights_path, train_cache, cache_dir, val_cache, val_cache_dir,
                              n_val=len(val), finished=finished)
     return TrainResult(weights_path=written, iterations=state["iteration"], finished=finished,
                        best_iou=state["best_iou"], best_iteration=state["best_iteration"], final_iou=state["last_iou"],
                        wall_time_s=state["elapsed_s"], checkpoint_path=ckpt_path, log_path=log_path,
                        history=list(state["history"]), val_history=[tuple(v) for v in state["val_history"]])
+
+
+class _MovingAverage:
+    """The exponential moving average of a model's parameters (`TrainConfig.ema_decay`).
+
+    Its tensors live in ``state["ema_model"]`` (a state dict on the training device), so they
+    are checkpointed and resumed with the rest of the loop's state; a run that starts, or resumes
+    a checkpoint written without them, starts the average at the current parameters. Buffers and
+    integer entries are copied, not averaged.
+    """
+
+    def __init__(self, model: ShapePriorNet, decay: float, state: dict):
+        self.decay = float(decay)
+        self.state = state
+        device = model.decoder.fc_in.weight.device
+        if state["ema_model"] is None:
+            state["ema_model"] = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        else:
+            state["ema_model"] = {k: v.to(device) for k, v in state["ema_model"].items()}
+        self._net = copy.deepcopy(model)
+
+    def to(self, device: torch.device) -> None:
+        self.state["ema_model"] = {k: v.to(device) for k, v in self.state["ema_model"].items()}
+
+    @torch.no_grad()
+    def update(self, model: ShapePriorNet) -> None:
+        for k, v in model.state_dict().items():
+            avg = self.state["ema_model"][k]
+            if avg.is_floating_point():
+                avg.mul_(self.decay).add_(v.detach(), alpha=1.0 - self.decay)
+            else:
+                avg.copy_(v)
+
+    def model(self) -> ShapePriorNet:
+        """A network (built once, reused) holding the average; on the average's device."""
+        avg = self.state["ema_model"]
+        device = next(iter(avg.values())).device
+        self._net.load_state_dict(avg)
+        self._net.to(device)
+        self._net.eval()
+        return self._net
 
 
 def _log(path: pathlib.Path, line: dict) -> None:
