@@ -65,6 +65,9 @@ VARIANTS = {
     # a network change that the weight format and the NumPy decoder already take: the decoder at
     # half of the quarter-width prior's 128, about half the segmentation E-step's cost per query
     "decoder64": {"decoder_hidden": 64},
+    # validation and export score a moving average of the parameters (the raw ones are logged as
+    # iou_raw, so one run gives both curves); its horizon of about 200 steps is below val_every
+    "ema": {"ema_decay": 0.995},
 }
 
 
