@@ -418,7 +418,8 @@ def _train(cache_dir, val_cache_dir, out_dir, cfg, *, resume, progress, time_lim
 
     written = None
     if export:
-        written = export_run(model if ema is None else ema.model(), state, cfg, weights_path, train_cache, cache_dir, val_cache, val_cache_dir,
+        final = model if ema is None else ema.model()
+        written = export_run(final, state, cfg, weights_path, train_cache, cache_dir, val_cache, val_cache_dir,
                              n_val=len(val), finished=finished)
     return TrainResult(weights_path=written, iterations=state["iteration"], finished=finished,
                        best_iou=state["best_iou"], best_iteration=state["best_iteration"], final_iou=state["last_iou"],
@@ -430,9 +431,8 @@ class _MovingAverage:
     """The exponential moving average of a model's parameters (`TrainConfig.ema_decay`).
 
     Its tensors live in ``state["ema_model"]`` (a state dict on the training device), so they
-    are checkpointed and resumed with the rest of the loop's state; a run that starts, or resumes
-    a checkpoint written without them, starts the average at the current parameters. Buffers and
-    integer entries are copied, not averaged.
+    are checkpointed and resumed with the rest of the loop's state; a fresh run starts the average
+    at its first parameters (after any warm start). Integer entries are copied, not averaged.
     """
 
     def __init__(self, model: ShapePriorNet, decay: float, state: dict):
