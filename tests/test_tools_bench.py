@@ -62,3 +62,35 @@ def test_bench_train_times_a_narrower_decoder_beside_the_current_network(tmp_pat
     assert all(r["iter_s"] > 0 for r in rows)
     with pytest.raises(SystemExit):
         _tool("bench_train").main(["--decoder-hidden", "0"])
+
+
+def test_trim_codebook_keeps_everything_but_the_cut_clouds(tmp_path):
+    import numpy as np
+
+    from efem_np.nn.weights import load_weights
+    from efem_np.solver.codebook import load_codebook
+
+    trim = _tool("trim_codebook")
+    src = load_prior("mug").weights
+    out = tmp_path / "mug-500.npz"
+    assert trim.main([str(src.path), str(out), "--points", "500"]) == 0
+    a, b = load_weights(src.path), load_weights(out)
+    assert a.config == b.config and a.categories == b.categories and a.up_axis == b.up_axis
+    for k, v in a.params.items():
+        np.testing.assert_array_equal(b.params[k], v)
+    ca, cb = load_codebook(a), load_codebook(b)
+    np.testing.assert_array_equal(cb["pcl"], ca["pcl"][:, :500])
+    for k in ca:
+        if k not in ("pcl", "meta"):
+            np.testing.assert_array_equal(np.asarray(cb[k]), np.asarray(ca[k]))
+    assert cb["meta"]["n_store"] == 500 and cb["meta"]["trimmed_from"] == ca["pcl"].shape[1]
+    assert b.training_card["codebook_trimmed"]["to_points"] == 500
+    assert out.stat().st_size < 0.5 * src.path.stat().st_size
+    # bad requests name the argument; the input is never written over
+    with pytest.raises(ValueError, match="`points`"):
+        trim.trim_codebook(src.path, tmp_path / "x.npz", ca["pcl"].shape[1] + 1)
+    with pytest.raises(ValueError, match="`points`"):
+        trim.trim_codebook(src.path, tmp_path / "x.npz", 0)
+    with pytest.raises(ValueError, match="another file"):
+        trim.trim_codebook(out, out, 100)
+    assert trim.main([str(out), str(tmp_path / "y.npz"), "--points", "999999"]) == 2
