@@ -28,6 +28,14 @@ def test_shipped_prior_loads_and_runs(name):
     assert np.isfinite(d).all() and np.isfinite(g).all()
 
 
+@pytest.mark.parametrize("name", PRIORS)
+def test_shipped_weight_files_stay_small(name):
+    # every committed weight file stays in the history: each is kept under 8 MB, its codebook
+    # clouds cut to what pose retrieval needs (weights/TRAINING.md, "Codebook size")
+    path = load_prior(name).weights.path
+    assert path.stat().st_size < 8_000_000, f"{path}: {path.stat().st_size / 1e6:.1f} MB"
+
+
 def _views_input(prior, mesh, n_views, rng, **camera):
     """`prior.n_points` points resampled from `n_views` virtual depth views of `mesh`."""
     pts = np.concatenate(render_depth_views(mesh, n_views, seed=rng, **camera))
