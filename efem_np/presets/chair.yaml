@@ -3,8 +3,8 @@
 description: "real chair scenes (authors' real_chairs_* configs)"
 phase1_steps: 15
 phase2_steps: 5
-episodes: 1
-init_count: [100]
+episodes: 2                  # not the authors' (1): a second round of proposals on what the first left; a chair
+init_count: [100, 100]       #   whose proposals all shrank away gets another start (their ScanNet config has 3)
 init_radius: 0.35            # (m)
 init_crop: sphere
 error_radius: 0.65           # (m) E-step neighbourhood radius around the proposal centre
