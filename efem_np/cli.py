@@ -212,8 +212,9 @@ def _add_train(subparsers) -> None:
 
 #: TrainConfig fields that --set may change; the rest have their own flags or are not numbers.
 _TRAIN_SET_FIELDS = ("w_uniform", "w_near", "w_scale", "w_center", "w_sign", "sign_margin", "w_consistency",
-                     "clean_iterations", "ema_decay", "centroid_noise_std", "loss_threshold", "near_weight", "far_weight",
-                     "loss_clip", "grad_clip", "lr_gamma", "val_every", "checkpoint_every", "val_max_shapes")
+                     "clean_iterations", "ema_decay", "centroid_noise_std", "loss_threshold", "near_weight",
+                     "far_weight", "loss_clip", "grad_clip", "lr_gamma", "val_every", "checkpoint_every",
+                     "val_max_shapes")
 
 
 def _train_overrides(items, config_class) -> dict:

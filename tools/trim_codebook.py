@@ -14,7 +14,6 @@ needs the training cache and draws other points.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -23,7 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from efem_np.nn.weights import load_weights, save_weights  # noqa: E402
-from efem_np.solver.codebook import CODEBOOK_PREFIX  # noqa: E402
+from efem_np.solver.codebook import CODEBOOK_PREFIX, codebook_arrays, load_codebook  # noqa: E402
 
 
 def trim_codebook(weights_path, out_path, points: int) -> Path:
@@ -31,22 +30,21 @@ def trim_codebook(weights_path, out_path, points: int) -> Path:
     if int(points) < 1:
         raise ValueError(f"The parameter `points` must be >= 1; got {points}")
     src = load_weights(weights_path)
-    key = CODEBOOK_PREFIX + "pcl"
-    if key not in src.extra:
+    codebook = load_codebook(src)
+    if codebook is None or "pcl" not in codebook:
         raise ValueError(f"{weights_path} holds no codebook")
-    pcl = np.asarray(src.extra[key])
-    if points > pcl.shape[1]:
-        raise ValueError(f"The parameter `points` ({points}) is more than the {pcl.shape[1]} points per shape that "
+    stored = codebook["pcl"].shape[1]
+    if points > stored:
+        raise ValueError(f"The parameter `points` ({points}) is more than the {stored} points per shape that "
                          f"{weights_path} stores")
     if Path(out_path).resolve() == Path(weights_path).resolve():
         raise ValueError("The output must be another file than the input (the input is kept)")
+    codebook["pcl"] = codebook["pcl"][:, :points]
+    codebook["meta"] = {**codebook.get("meta", {}), "n_store": int(points), "trimmed_from": int(stored)}
     extra = {k: np.asarray(v) for k, v in src.extra.items()}
-    extra[key] = np.ascontiguousarray(pcl[:, :points])
-    meta = json.loads(str(np.asarray(extra[CODEBOOK_PREFIX + "meta"]).reshape(-1)[0]))
-    meta.update(n_store=int(points), trimmed_from=int(pcl.shape[1]))
-    extra[CODEBOOK_PREFIX + "meta"] = np.array(json.dumps(meta, sort_keys=True))
+    extra.update(codebook_arrays(codebook))
     card = dict(src.header.get("training_card") or {})
-    card["codebook_trimmed"] = {"from_points": int(pcl.shape[1]), "to_points": int(points),
+    card["codebook_trimmed"] = {"from_points": int(stored), "to_points": int(points),
                                 "how": "the first points of each stored cloud (independent draws)"}
     return save_weights(out_path, src.params, src.config, categories=src.categories, up_axis=src.up_axis,
                         training_card=card, extra_arrays=extra)
