@@ -60,6 +60,9 @@ class ObjectFate:
         Why, in words (the failed check and its value, what it drifted onto, ...).
     step : int or None
         The global EM step (0-based) of its last proposal's end.
+    episode : int or None
+        The episode (0-based) of that step: with several episodes, the fate is that of the last
+        episode in which a proposal sat on the object.
     started : int
         Initial proposals that sat on it.
     iou, recall, precision : float
@@ -76,6 +79,7 @@ class ObjectFate:
     iou: float = 0.0
     recall: float = 0.0
     precision: float = 0.0
+    episode: int | None = None
 
 
 @dataclass
@@ -85,6 +89,7 @@ class _Stage:
     on: dict                     # proposal id -> object it sits on (-1: background, -2: no majority)
     inliers: dict = field(default_factory=dict)
     failed: dict = field(default_factory=dict)
+    episode: int = 0
 
 
 class FateRecorder:
@@ -136,7 +141,7 @@ class FateRecorder:
             self._label(scene)
         if event == "accept":
             self.accepted_ids += [int(a["id"]) for a in accepted]
-            self.stages.append(_Stage(event, step, {int(a["id"]): -3 for a in accepted}))
+            self.stages.append(_Stage(event, step, {int(a["id"]): -3 for a in accepted}, episode=episode))
             return
         on, inliers, failed = {}, {}, {}
         for pool in pools:
@@ -147,9 +152,9 @@ class FateRecorder:
                 failed.update({int(pid): f for pid, f in zip(pool.ids, pool.extra["failed"])})
         if event == "estep" and self.stages and self.stages[-1].event == "estep" and self.stages[-1].step == step:
             # phase 1 announces each prior's E-step with the whole pool list: keep the latest
-            self.stages[-1] = _Stage(event, step, on, inliers)
+            self.stages[-1] = _Stage(event, step, on, inliers, episode=episode)
         else:
-            self.stages.append(_Stage(event, step, on, inliers, failed))
+            self.stages.append(_Stage(event, step, on, inliers, failed, episode))
 
 
 def best_match(gt: np.ndarray, masks) -> tuple[float, float, float]:
@@ -168,7 +173,8 @@ def _describe(value: int) -> str:
     return {-1: "the background", -2: "no one object"}.get(value, f"object {value}")
 
 
-def _fate_of(g: int, rec: FateRecorder, min_size: int, p1_steps: int) -> tuple[str, str, int | None, int]:
+def _fate_of(g: int, rec: FateRecorder, min_size: int, p1_steps: int) -> tuple[str, str, int | None, int, int | None]:
+    """(fate, detail, step, started, episode) of object `g`: what ended the last proposals that sat on it."""
     stages = rec.stages
     started = sum(1 for s in stages if s.event == "init" for o in s.on.values() if o == g)
     last = None
@@ -176,31 +182,32 @@ def _fate_of(g: int, rec: FateRecorder, min_size: int, p1_steps: int) -> tuple[s
         if s.event != "accept" and any(o == g for o in s.on.values()):
             last = i
     if last is None:
-        return "never started", "", None, started
+        return "never started", "", None, started, None
     here = stages[last]
+    episode = here.episode
     ids = [pid for pid, o in here.on.items() if o == g]
     if last + 1 >= len(stages):
-        return "drifted", "the solve ended", here.step, started
+        return "drifted", "the solve ended", here.step, started, episode
     nxt = stages[last + 1]
     gone = [pid for pid in ids if pid not in nxt.on]
     step = here.step
     phase = "died in phase 1" if step is not None and step < p1_steps else "removed in phase 2"
     if nxt.event == "accept":
         if gone:
-            return "merged", "its instance's surface lay on a more confident instance's", step, started
-        return "accepted", "", step, started
+            return "merged", "its instance's surface lay on a more confident instance's", step, started, episode
+        return "accepted", "", step, started, episode
     if here.event == "checks" or nxt.event == "reject":
         fails = sorted({here.failed.get(pid, "") for pid in gone} - {""})
-        return "rejected", "; ".join(fails), step, started
+        return "rejected", "; ".join(fails), step, started, episode
     if not gone:
         moved = sorted({_describe(nxt.on[pid]) for pid in ids})
-        return "drifted", "onto " + ", ".join(moved), step, started
+        return "drifted", "onto " + ", ".join(moved), step, started, episode
     if here.event != "estep":
-        return phase, "no shape could be fitted to its samples", step, started
+        return phase, "no shape could be fitted to its samples", step, started, episode
     small = [pid for pid in gone if here.inliers.get(pid, min_size) < min_size]
     if small and len(small) == len(gone):
-        return phase, f"too small ({max(here.inliers[p] for p in small)} inliers < {min_size})", step, started
-    return phase, ("duplicate or included" if phase == "removed in phase 2" else "duplicate"), step, started
+        return phase, f"too small ({max(here.inliers[p] for p in small)} inliers < {min_size})", step, started, episode
+    return phase, ("duplicate or included" if phase == "removed in phase 2" else "duplicate"), step, started, episode
 
 
 def explain(scene, *, priors=(DEFAULT_FAMILY,), preset=None, seed=0, up_axis: str = "z", max_points=None):
@@ -239,13 +246,13 @@ def explain(scene, *, priors=(DEFAULT_FAMILY,), preset=None, seed=0, up_axis: st
     for g in np.unique(instance[instance >= 0]):
         gt = instance == g
         iou, recall, precision = best_match(gt, seg.masks)
-        fate, detail, step, started = _fate_of(int(g), rec, min_size, configs[0].phase1_steps)
+        fate, detail, step, started, episode = _fate_of(int(g), rec, min_size, configs[0].phase1_steps)
         if iou >= 0.5:
             fate, detail = "accepted", ""
         elif fate == "accepted":
             fate, detail = "poor mask", f"best IoU {iou:.2f}"
         fates.append(ObjectFate(int(g), object_names[g] if g < len(object_names) else "", int(gt.sum()), fate,
-                                detail, step, started, iou, recall, precision))
+                                detail, step, started, iou, recall, precision, episode))
     return seg, fates
 
 
@@ -264,10 +271,11 @@ def summarise(fates) -> dict:
 def format_fates(fates, title: str = "") -> str:
     """A markdown table of `fates`, one row per object."""
     lines = [f"### {title}", ""] if title else []
-    lines += ["| object | name | points | started | fate | step | IoU | recall | precision | detail |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+    lines += ["| object | name | points | started | fate | episode | step | IoU | recall | precision | detail |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for f in fates:
         step = "" if f.step is None else str(f.step)
-        lines.append(f"| {f.instance} | {f.name} | {f.points} | {f.started} | {f.fate} | {step} | {f.iou:.2f} | "
-                     f"{f.recall:.2f} | {f.precision:.2f} | {f.detail} |")
+        episode = "" if f.episode is None else str(f.episode)
+        lines.append(f"| {f.instance} | {f.name} | {f.points} | {f.started} | {f.fate} | {episode} | {step} | "
+                     f"{f.iou:.2f} | {f.recall:.2f} | {f.precision:.2f} | {f.detail} |")
     return "\n".join(lines)

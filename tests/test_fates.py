@@ -41,6 +41,34 @@ def test_each_fate_from_a_hand_written_history():
     assert fate[5][0] == "merged"
 
 
+def test_a_later_episode_gives_the_fate_and_says_which_episode():
+    # object 0: removed in phase 2 of episode 0, then a new proposal on it dies in phase 1 of
+    # episode 1; object 1: accepted in episode 0
+    def stage(event, step, on, inliers=None, episode=0):
+        return _Stage(event, step, on, inliers or {}, {}, episode)
+
+    rec = FateRecorder(np.zeros((1, 3)), np.zeros(1, np.int64))
+    rec.stages = [
+        stage("init", None, {0: 0, 1: 1}),
+        stage("estep", 0, {0: 0, 1: 1}, {0: 900, 1: 900}),
+        stage("removal", 0, {0: 0, 1: 1}),
+        stage("checks", 0, {0: 0, 1: 1}),
+        stage("reject", 0, {0: 0, 1: 1}),
+        stage("estep", 1, {0: 0, 1: 1}, {0: 200, 1: 900}),
+        stage("removal", 1, {1: 1}),
+        stage("checks", 1, {1: 1}),
+        stage("reject", 1, {1: 1}),
+        stage("accept", None, {1: -3}),
+        stage("init", None, {7: 0}, episode=1),
+        stage("estep", 0, {7: 0}, {7: 150}, episode=1),
+        stage("removal", 0, {}, episode=1),
+        stage("accept", None, {}, episode=1),
+    ]
+    assert _fate_of(0, rec, 300, 1) == ("died in phase 1", "too small (150 inliers < 300)", 0, 2, 1)
+    assert _fate_of(1, rec, 300, 1) == ("accepted", "", 1, 1, 0)
+    assert _fate_of(2, rec, 300, 1)[0] == "never started" and _fate_of(2, rec, 300, 1)[4] is None
+
+
 @pytest.fixture(scope="module")
 def prior(tmp_path_factory):
     return make_sphere_prior(tmp_path_factory.mktemp("sphere"))
@@ -53,6 +81,7 @@ def test_explain_accepts_the_spheres_and_counts_their_crops(prior, tmp_path):
     assert [f.instance for f in fates] == [0, 1, 2]
     for f in fates:
         assert f.fate == "accepted" and f.iou > 0.5 and f.started >= 1 and f.points == np.count_nonzero(inst == f.instance)
+        assert f.episode == 0
     summary = summarise(fates)
     assert summary["accepted"] == 3 and sum(summary[k] for k in FATES) == 3 and summary["median_iou"] > 0.5
     assert "| 0 |" in format_fates(fates, "spheres") and len(seg) >= 3
