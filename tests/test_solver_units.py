@@ -1,5 +1,7 @@
 """The solver's stages one by one, against hand computations and distributions."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -584,6 +586,68 @@ def test_mstep_guard_keeps_the_previous_latent_of_a_proposal_whose_new_one_lost_
     assert last.latent.scale[1] == off.latent.scale[1] and "guard_checked" not in profile[0]
     with pytest.raises(ValueError, match="`mstep_guard`"):
         SolverConfig(mstep_guard=1.5)
+
+
+def test_seed_hold_keeps_a_shrinking_component_seed_at_its_best_latent(tmp_path):
+    from efem_np.nn import Latent
+    from efem_np.solver.solve import _estimate, _SeedMemory, _Timer
+    from solver_helpers import make_sphere_prior, sphere_scene
+
+    prior = make_sphere_prior(tmp_path)
+    pts, nrm, inst = sphere_scene([(0.0, 0.0, 0.05), (0.25, 0.0, 0.05)], table=0.3)
+    scene = Scene(pts, nrm)
+    rng = np.random.default_rng(0)
+    spheres = [np.flatnonzero(inst == 0), np.flatnonzero(inst == 1)]
+    # proposals 0 and 1 are component seeds, 2 and 3 the same crops started otherwise
+    pool = init_pool(scene, np.ones(len(pts), bool), 0, 0.07, "sphere", rng, 0, 0, crops=spheres + spheres)
+    cfg = SolverConfig(component_seeds=True, seed_hold=0.8, phase1_steps=15)
+
+    def draw(p):
+        return np.stack([p.support.row(k)[np.random.default_rng(k).integers(0, p.support.counts[k], prior.n_points)]
+                         for k in range(len(p))])
+
+    memory = _SeedMemory()
+    memory.add_seeds([0, 1])
+    first = _estimate(scene, prior, pool, draw(pool), cfg, 0, None, _Timer(), 19, memory=memory)
+    assert sorted(memory.best) == [0, 1] and memory.best[1][0] == first.inliers[1]
+
+    class Shrinking(type(prior)):
+        """A prior that reconstructs the second sphere too small, from whichever proposal."""
+        def encode(self, points):
+            lat = super().encode(points)
+            scale = lat.scale.copy()
+            scale[[1, 3]] *= 0.6
+            return Latent(lat.z_so3, lat.z_inv, scale, lat.center)
+
+    prior.__class__ = Shrinking
+    # each proposal's next draw from its own sphere, as a converged M-step draws
+    samples = np.stack([rng.choice(spheres[k % 2], prior.n_points) for k in range(4)])
+    runs, stats = {}, {}
+    for hold in (0.0, 0.8):
+        profile, mem = [], _SeedMemory()
+        mem.add_seeds([0, 1])
+        mem.best = dict(memory.best)
+        runs[hold] = _estimate(scene, prior, first, samples, dataclasses.replace(cfg, seed_hold=hold), 1, None,
+                               _Timer(), 19, profile=profile, memory=mem)
+        stats[hold] = profile[0]
+    off, on = runs[0.0], runs[0.8]
+    assert off.inliers[1] < 0.8 * first.inliers[1] and off.inliers[3] < 0.8 * first.inliers[3]
+    # the seed goes back to its best latent; the same shrink of a proposal that is no seed stands
+    assert on.latent.scale[1] == first.latent.scale[1] and on.inliers[1] > off.inliers[1]
+    assert on.latent.scale[3] == off.latent.scale[3] and on.inliers[3] == off.inliers[3]
+    for k in (0, 2, 3):
+        np.testing.assert_array_equal(on.support.row(k), off.support.row(k))
+        assert on.stationarity[k] == off.stationarity[k]
+    assert stats[0.8]["seeds_held"] == 1 and "seeds_held" not in stats[0.0]
+    assert stats[0.8]["queries"] == stats[0.0]["queries"] + on.support.counts[1]
+    # a new phase starts without a memory: the first step only records
+    memory.forget()
+    again = _estimate(scene, prior, first, samples, cfg, 15, None, _Timer(), 19, memory=memory)
+    assert again.latent.scale[1] == off.latent.scale[1] and memory.best[1][0] == again.inliers[1]
+    with pytest.raises(ValueError, match="`seed_hold`"):
+        SolverConfig(component_seeds=True, seed_hold=1.5)
+    with pytest.raises(ValueError, match="`seed_hold`.*component_seeds"):
+        SolverConfig(seed_hold=0.5)
 
 
 def test_thin_walls_that_touch_are_two_objects_because_each_sees_its_own_points():

@@ -24,7 +24,8 @@ For each episode:
 9. the instances are accepted: their points become unavailable to later episodes.
 
 With ``component_seeds``, step 1 also starts one proposal on each connected component off the
-support planes that may be one object (`efem_np.solver.support`).
+support planes that may be one object (`efem_np.solver.support`). With ``seed_hold`` too, such a
+seed goes back to the latent of its step with the most inliers when it shrinks below a share of them.
 
 The step index used by the schedules is global (phase 2 continues the count of phase 1). Phase
 lengths, Ω_joint and the joint removal thresholds come from the first prior's config; everything
@@ -86,7 +87,8 @@ class SolverResult:
         ``weighted``, ``evaluated``, ``lipschitz_seen``; see `efem_np.solver.estep.e_step`) and
         ``encode_s``, ``estep_s`` (seconds); with ``mstep_guard``, ``guard_checked`` (proposals
         whose new latent lost) and ``guard_kept`` (of them, those that kept their previous one),
-        the second evaluations counted in the decoder's work.
+        the second evaluations counted in the decoder's work; with ``seed_hold``, ``seeds_held``
+        (component seeds sent back to their best latent of the phase).
     """
 
     masks: list = field(default_factory=list)
@@ -140,7 +142,7 @@ def _codebook(prior) -> dict:
 
 
 def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_step, weightless=None,
-              profile=None, episode=0) -> Pool:
+              profile=None, episode=0, memory=None) -> Pool:
     """Encoder and E-step of one prior's pool; appends this step's work to `profile` (a list)."""
     stats = dict(episode=episode, step=step, prior=pool.prior_index, proposals=len(pool), queries=0, in_band=0,
                  gradients=0, weighted=0, evaluated=0, lipschitz_seen=0.0, encode_s=0.0, estep_s=0.0)
@@ -171,8 +173,59 @@ def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_s
         if (cfg.mstep_guard > 0 and cfg.phase1_steps <= step < last_step and pool.latent is not None
                 and pool.inliers is not None):
             out = _guard_mstep(scene, prior, pool, out, cfg, step, unavailable, last_step, weightless, stats)
+        if memory is not None and cfg.seed_hold > 0 and len(out):
+            out = memory.hold(scene, prior, out, cfg, step, unavailable, last_step, weightless, stats)
     stats["estep_s"] = time.perf_counter() - start
     return out
+
+
+class _SeedMemory:
+    """``SolverConfig.seed_hold``: the component seeds' best latents of the current phase.
+
+    A seed seen for the first time in a phase only records its state; later, one whose inliers
+    fell under ``seed_hold`` times its best count is evaluated again on its best latent and keeps
+    whichever explains more. `forget` starts a new phase: a rejection stage has checked the
+    current latents, and a phase-2 proposal goes back no further than what passed.
+    """
+
+    def __init__(self):
+        self.seeds: set = set()
+        self.best: dict = {}          # proposal id -> (inliers, Latent of one row)
+
+    def add_seeds(self, ids) -> None:
+        self.seeds.update(int(i) for i in ids)
+
+    def forget(self) -> None:
+        self.best = {}
+
+    def hold(self, scene, prior, pool: Pool, cfg, step, unavailable, last_step, weightless, stats) -> Pool:
+        from ..nn.encoder import Latent
+
+        ids = [int(i) for i in pool.ids]
+        rows = [k for k, i in enumerate(ids) if i in self.seeds]
+        lost = np.array([k for k in rows if ids[k] in self.best
+                         and pool.inliers[k] < cfg.seed_hold * self.best[ids[k]][0]], np.int64)
+        if len(lost):
+            retry_stats = {}
+            best = Latent.concatenate([self.best[ids[k]][1] for k in lost])
+            retry = e_step(scene, prior, pool.take(lost), best, pool.samples[lost], cfg, step, unavailable,
+                           last_step=last_step, weightless=weightless, stats=retry_stats)
+            for key in ("queries", "in_band", "gradients", "weighted", "evaluated"):
+                stats[key] += retry_stats.get(key, 0)
+            stats["lipschitz_seen"] = max(stats["lipschitz_seen"], retry_stats.get("lipschitz_seen", 0.0))
+            better = retry.inliers > pool.inliers[lost]
+            stats["seeds_held"] = stats.get("seeds_held", 0) + int(better.sum())
+            back = lost[better]
+            if len(back):
+                rest = np.setdiff1d(np.arange(len(pool)), back)
+                merged = Pool.concatenate(pool.take(rest), retry.take(np.flatnonzero(better)))
+                pool = merged.take(np.argsort(np.concatenate([rest, back]), kind="stable"))
+        for k in rows:
+            if ids[k] not in self.best or pool.inliers[k] > self.best[ids[k]][0]:
+                row = pool.latent[k]
+                self.best[ids[k]] = (int(pool.inliers[k]), Latent(*(np.array(a) for a in (row.z_so3, row.z_inv,
+                                                                                        row.scale, row.center))))
+        return pool
 
 
 def _guard_mstep(scene, prior, before: Pool, after: Pool, cfg, step, unavailable, last_step, weightless,
@@ -282,6 +335,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
         with timer("support"):
             support = scene_support(scene, configs[uses_support.index(True)])
     weightless = [None if c.plane_weight else support.on_plane for c in configs]
+    memory = _SeedMemory() if any(c.seed_hold > 0 for c in configs) else None
     try:
         for episode in range(joint.episodes):
             unavailable = assigned.copy()
@@ -294,6 +348,8 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
                     crops = component_crops(scene, support, available, cfg) if enough and cfg.component_seeds else []
                     pools.append(init_pool(scene, available, count, cfg.init_radius, cfg.init_crop, rng, i, next_id,
                                            anchors_from=anchors_from[i], crops=crops))
+                    if memory is not None and len(crops):
+                        memory.add_seeds(pools[-1].ids[len(pools[-1]) - len(crops):])
                     next_id += len(pools[-1])
             log.debug("episode %d: %s initial proposals", episode, [len(p) for p in pools])
             notify("init", episode=episode, step=None, pools=list(pools))
@@ -309,7 +365,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
                     with timer("mstep"):
                         samples = sample_independent(pools[i], prior.n_points, cfg.background_omega, rng)
                     pool = _estimate(scene, prior, pools[i], samples, cfg, step, unavailable, timer, last_step,
-                                     weightless[i], result.step_profile, episode)
+                                     weightless[i], result.step_profile, episode, memory)
                     pools[i] = pool
                     notify("estep", episode=episode, step=step, pools=list(pools))
                     with timer("removal"):
@@ -325,6 +381,8 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
             if ran1:
                 with timer("reject"):
                     checked = _check(scene, priors, codebooks, pools, configs, rng, support, final=p2 == 0)
+                if memory is not None:
+                    memory.forget()
                 notify("checks", episode=episode, step=p1 - 1, pools=list(checked))
                 pools = _drop_failed(checked)
                 notify("reject", episode=episode, step=p1 - 1, pools=list(pools))
@@ -340,7 +398,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
                 for i, (prior, cfg) in enumerate(zip(priors, configs)):
                     if len(pools[i]):
                         pools[i] = _estimate(scene, prior, pools[i], samples[i], cfg, step, unavailable, timer,
-                                             last_step, weightless[i], result.step_profile, episode)
+                                             last_step, weightless[i], result.step_profile, episode, memory)
                 notify("estep", episode=episode, step=step, pools=list(pools))
                 with timer("removal"):
                     pools = [p.take(remove_small(p, configs[i].min_proposal_size)) for i, p in enumerate(pools)]
@@ -352,6 +410,8 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
             if ran2:
                 with timer("reject"):
                     checked = _check(scene, priors, codebooks, pools, configs, rng, support)
+                if memory is not None:
+                    memory.forget()
                 notify("checks", episode=episode, step=last_step, pools=list(checked))
                 pools = _drop_failed(checked)
                 notify("reject", episode=episode, step=last_step, pools=list(pools))
