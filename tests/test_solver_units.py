@@ -648,6 +648,9 @@ def test_seed_hold_keeps_a_shrinking_component_seed_at_its_best_latent(tmp_path)
         SolverConfig(component_seeds=True, seed_hold=1.5)
     with pytest.raises(ValueError, match="`seed_hold`.*component_seeds"):
         SolverConfig(seed_hold=0.5)
+    for key in ("seed_hold", "mstep_guard"):      # a word, not a share: named, not a TypeError
+        with pytest.raises(ValueError, match=f"`{key}`: expected a number"):
+            SolverConfig(component_seeds=True, **{key: "half"})
 
 
 def test_thin_walls_that_touch_are_two_objects_because_each_sees_its_own_points():
