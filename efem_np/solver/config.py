@@ -361,9 +361,9 @@ class SolverConfig:
         for key in ("support_share_th", "planar_share_th", "adopt_component_share"):
             if not getattr(self, key) <= 1:
                 bad(key, f"expected a share in [0, 1] (1: off), got {getattr(self, key)!r}")
-        if isinstance(self.mstep_guard, (int, float)) and not self.mstep_guard <= 1:
+        if not self.mstep_guard <= 1:
             bad("mstep_guard", f"expected a share in [0, 1] (0: off), got {self.mstep_guard!r}")
-        if isinstance(self.seed_hold, (int, float)) and not self.seed_hold <= 1:
+        if not self.seed_hold <= 1:
             bad("seed_hold", f"expected a share in [0, 1] (0: off), got {self.seed_hold!r}")
         if self.seed_hold > 0 and not self.component_seeds:
             bad("seed_hold", f"{self.seed_hold!r} holds component seeds only and needs component_seeds: true; "
