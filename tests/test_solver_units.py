@@ -514,9 +514,9 @@ def test_a_proposal_sampled_as_one_point_ends_without_a_warning(tmp_path):
     assert len(out) == 0 and len(out.inliers) == 0
 
 
-def test_mstep_guard_keeps_the_previous_latent_of_a_proposal_whose_new_one_lost_its_object(tmp_path):
-    from efem_np.nn import Latent
-    from efem_np.solver.solve import _estimate, _Timer
+def _two_spheres_four_crops(tmp_path):
+    """The sphere prior, two spheres on a table, and a pool of four proposals: each sphere's points
+    twice (0, 1, then 2, 3), with the generator the tests draw from next."""
     from solver_helpers import make_sphere_prior, sphere_scene
 
     prior = make_sphere_prior(tmp_path)
@@ -525,6 +525,14 @@ def test_mstep_guard_keeps_the_previous_latent_of_a_proposal_whose_new_one_lost_
     rng = np.random.default_rng(0)
     spheres = [np.flatnonzero(inst == 0), np.flatnonzero(inst == 1)]
     pool = init_pool(scene, np.ones(len(pts), bool), 0, 0.07, "sphere", rng, 0, 0, crops=spheres + spheres)
+    return prior, pts, scene, spheres, pool, rng
+
+
+def test_mstep_guard_keeps_the_previous_latent_of_a_proposal_whose_new_one_lost_its_object(tmp_path):
+    from efem_np.nn import Latent
+    from efem_np.solver.solve import _estimate, _Timer
+
+    prior, pts, scene, spheres, pool, rng = _two_spheres_four_crops(tmp_path)
 
     def draw(p):
         return np.stack([p.support.row(k)[rng.choice(p.support.counts[k], prior.n_points, p=p.weight[
@@ -591,15 +599,9 @@ def test_mstep_guard_keeps_the_previous_latent_of_a_proposal_whose_new_one_lost_
 def test_seed_hold_keeps_a_shrinking_component_seed_at_its_best_latent(tmp_path):
     from efem_np.nn import Latent
     from efem_np.solver.solve import _estimate, _SeedMemory, _Timer
-    from solver_helpers import make_sphere_prior, sphere_scene
 
-    prior = make_sphere_prior(tmp_path)
-    pts, nrm, inst = sphere_scene([(0.0, 0.0, 0.05), (0.25, 0.0, 0.05)], table=0.3)
-    scene = Scene(pts, nrm)
-    rng = np.random.default_rng(0)
-    spheres = [np.flatnonzero(inst == 0), np.flatnonzero(inst == 1)]
     # proposals 0 and 1 are component seeds, 2 and 3 the same crops started otherwise
-    pool = init_pool(scene, np.ones(len(pts), bool), 0, 0.07, "sphere", rng, 0, 0, crops=spheres + spheres)
+    prior, pts, scene, spheres, pool, rng = _two_spheres_four_crops(tmp_path)
     cfg = SolverConfig(component_seeds=True, seed_hold=0.8, phase1_steps=15)
 
     def draw(p):

@@ -206,26 +206,32 @@ class _SeedMemory:
         lost = np.array([k for k in rows if ids[k] in self.best
                          and pool.inliers[k] < cfg.seed_hold * self.best[ids[k]][0]], np.int64)
         if len(lost):
-            retry_stats = {}
             best = Latent.concatenate([self.best[ids[k]][1] for k in lost])
-            retry = e_step(scene, prior, pool.take(lost), best, pool.samples[lost], cfg, step, unavailable,
-                           last_step=last_step, weightless=weightless, stats=retry_stats)
-            for key in ("queries", "in_band", "gradients", "weighted", "evaluated"):
-                stats[key] += retry_stats.get(key, 0)
-            stats["lipschitz_seen"] = max(stats["lipschitz_seen"], retry_stats.get("lipschitz_seen", 0.0))
-            better = retry.inliers > pool.inliers[lost]
-            stats["seeds_held"] = stats.get("seeds_held", 0) + int(better.sum())
-            back = lost[better]
-            if len(back):
-                rest = np.setdiff1d(np.arange(len(pool)), back)
-                merged = Pool.concatenate(pool.take(rest), retry.take(np.flatnonzero(better)))
-                pool = merged.take(np.argsort(np.concatenate([rest, back]), kind="stable"))
+            pool, back = _retry_rows(scene, prior, pool, lost, best, cfg, step, unavailable, last_step, weightless,
+                                     stats)
+            stats["seeds_held"] = stats.get("seeds_held", 0) + len(back)
         for k in rows:
             if ids[k] not in self.best or pool.inliers[k] > self.best[ids[k]][0]:
-                row = pool.latent[k]
-                self.best[ids[k]] = (int(pool.inliers[k]), Latent(*(np.array(a) for a in (row.z_so3, row.z_inv,
-                                                                                        row.scale, row.center))))
+                self.best[ids[k]] = (int(pool.inliers[k]), pool.latent[[k]])   # a list index copies the row
         return pool
+
+
+def _retry_rows(scene, prior, pool: Pool, rows, latents, cfg, step, unavailable, last_step, weightless, stats):
+    """(`pool` with each proposal of `rows` evaluated again on its row of `latents` at this step and
+    kept so where it gains inliers, the rows kept so); the second E-step's work joins `stats`."""
+    retry_stats = {}
+    retry = e_step(scene, prior, pool.take(rows), latents, pool.samples[rows], cfg, step, unavailable,
+                   last_step=last_step, weightless=weightless, stats=retry_stats)
+    for key in ("queries", "in_band", "gradients", "weighted", "evaluated"):
+        stats[key] += retry_stats.get(key, 0)
+    stats["lipschitz_seen"] = max(stats["lipschitz_seen"], retry_stats.get("lipschitz_seen", 0.0))
+    better = retry.inliers > pool.inliers[rows]
+    back = rows[better]
+    if len(back):
+        rest = np.setdiff1d(np.arange(len(pool)), back)
+        merged = Pool.concatenate(pool.take(rest), retry.take(np.flatnonzero(better)))
+        pool = merged.take(np.argsort(np.concatenate([rest, back]), kind="stable"))
+    return pool, back
 
 
 def _guard_mstep(scene, prior, before: Pool, after: Pool, cfg, step, unavailable, last_step, weightless,
@@ -248,20 +254,10 @@ def _guard_mstep(scene, prior, before: Pool, after: Pool, cfg, step, unavailable
     held = np.zeros(len(after), bool)
     if not len(lost):
         return dataclasses.replace(after, extra={**after.extra, "held": held})
-    retry_stats = {}
-    retry = e_step(scene, prior, after.take(lost), before.latent[lost], after.samples[lost], cfg, step,
-                   unavailable, last_step=last_step, weightless=weightless, stats=retry_stats)
-    for key in ("queries", "in_band", "gradients", "weighted", "evaluated"):
-        stats[key] += retry_stats.get(key, 0)
-    stats["lipschitz_seen"] = max(stats["lipschitz_seen"], retry_stats.get("lipschitz_seen", 0.0))
-    better = retry.inliers > after.inliers[lost]
-    stats["guard_kept"] = stats.get("guard_kept", 0) + int(better.sum())
-    back = lost[better]
+    after, back = _retry_rows(scene, prior, after, lost, before.latent[lost], cfg, step, unavailable, last_step,
+                              weightless, stats)
+    stats["guard_kept"] = stats.get("guard_kept", 0) + len(back)
     held[back] = True
-    if len(back):
-        rest = np.setdiff1d(np.arange(len(after)), back)
-        merged = Pool.concatenate(after.take(rest), retry.take(np.flatnonzero(better)))
-        after = merged.take(np.argsort(np.concatenate([rest, back]), kind="stable"))
     return dataclasses.replace(after, extra={**after.extra, "held": held})
 
 
