@@ -672,6 +672,21 @@ def test_init_from_copies_matching_parameters_and_the_scale_factor(caches, tmp_p
         warm_start(ShapePriorNet(TINY), tmp_path / "renamed.pt")
 
 
+def test_init_from_a_run_with_a_moving_average_takes_the_average(caches, tmp_path):
+    train_cache, _ = caches
+    donor = train(train_cache, None, tmp_path / "donor", tiny_cfg(iterations=3, ema_decay=0.5, codebook=False),
+                  progress=False, threads=1)
+    donor_ckpt = load_checkpoint(donor.checkpoint_path)
+    from efem_np.train.checkpoint import warm_start
+    net, info = warm_start(ShapePriorNet(TINY), donor.checkpoint_path)
+    assert info["parameters"] == "average" and info["fresh"] == 0
+    own = net.state_dict()
+    differs = [k for k, v in donor_ckpt["ema_model"].items() if not torch.equal(v, donor_ckpt["model"][k])]
+    assert differs  # three steps apart, so the test can tell the two sets apart
+    for k, v in donor_ckpt["ema_model"].items():
+        assert torch.equal(own[k], v.cpu()), k
+
+
 def test_export_checkpoint_current_and_best(caches, tmp_path):
     train_cache, val_cache = caches
     cfg = tiny_cfg(iterations=4, val_every=2, codebook_points=200)

@@ -88,12 +88,16 @@ def restore(path: pathlib.Path, cfg: TrainConfig, model: ShapePriorNet, optimize
 def warm_start(model: ShapePriorNet, path) -> tuple:
     """Copy into `model` every parameter of checkpoint `path` whose name and shape match.
 
+    A checkpoint that keeps a moving average of its parameters gives the average: that is the
+    model its run validated and exported, the raw parameters being one swing about it.
+
     Returns ``(model, info)``: the model with the checkpoint's scale factor, and what was copied
     (recorded in the new run's checkpoint and training card).
     """
     ckpt = load_checkpoint(path)
     own = model.state_dict()
-    theirs = ckpt["model"]
+    source = "average" if ckpt.get("ema_model") is not None else "current"
+    theirs = {k: v.cpu() for k, v in (ckpt["ema_model"] if source == "average" else ckpt["model"]).items()}
     matched = {k: v for k, v in theirs.items() if k in own and tuple(own[k].shape) == tuple(v.shape)}
     if not matched:
         raise ValueError(f"The parameter `init_from` ({path}) shares no parameter (name and shape) with this network")
@@ -102,7 +106,7 @@ def warm_start(model: ShapePriorNet, path) -> tuple:
     model = with_scale_factor(model, float(ckpt.get("scale_factor", model.cfg.scale_factor)))
     fresh = sorted(k for k in own if k not in matched)
     info = {"path": str(path), "category": ckpt["train_config"].get("category"),
-            "iteration": int(ckpt["iteration"]), "copied": len(matched), "fresh": len(fresh),
+            "iteration": int(ckpt["iteration"]), "parameters": source, "copied": len(matched), "fresh": len(fresh),
             "fresh_names": fresh[:20], "scale_factor": float(model.cfg.scale_factor)}
     return model, info
 
