@@ -306,6 +306,22 @@ def test_worker_peak_memory_is_its_own_not_the_parents():
     assert 1 < float(out) < 200
 
 
+def test_the_worker_runs_the_suites_code_whatever_the_working_folder_holds(tmp_path, monkeypatch):
+    import subprocess
+
+    from efem_np.bench.runner import _worker_command
+
+    shadow = tmp_path / "efem_np"
+    shadow.mkdir()
+    (shadow / "__init__.py").write_text("raise ImportError('the shadow copy was imported')\n")
+    monkeypatch.chdir(tmp_path)
+    report = tmp_path / "report.json"
+    # a job without a scene: the real worker records the failure; the shadow copy could not start
+    proc = subprocess.run(_worker_command({"report": str(report)}), capture_output=True, text=True)
+    assert "shadow" not in proc.stderr
+    assert json.loads(report.read_text())["status"] == "failed"
+
+
 def test_records_follow_the_effective_solver_settings():
     # a shipped preset edited after a record was made must not reuse that record
     digest = records.settings_digest

@@ -154,6 +154,17 @@ def _import_root() -> str:
     return str(pathlib.Path(efem_np.__file__).resolve().parent.parent)
 
 
+# `python -m` would put the working folder ahead of PYTHONPATH, and a checkout of another version
+# there would then shadow the suite's own code
+_WORKER_CODE = ("import sys; sys.path.insert(0, sys.argv[1]); from efem_np.bench.worker import main; "
+                "sys.exit(main(sys.argv[2:]))")
+
+
+def _worker_command(job: dict) -> list:
+    """The command line that runs `job` in a fresh process on this very `efem_np`."""
+    return [sys.executable, "-c", _WORKER_CODE, _import_root(), json.dumps(json_safe(job))]
+
+
 def _run_job(job: dict, key: dict, record_path: pathlib.Path, timeout) -> dict:
     """Run one (scene, method) job in a fresh process, unless its record matches `key`; returns the record."""
     old = records.reusable_result(record_path, key, pathlib.Path(job["result"]))
@@ -173,8 +184,7 @@ def _run_job(job: dict, key: dict, record_path: pathlib.Path, timeout) -> dict:
     try:
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([_import_root()] + [p for p in [os.environ.get("PYTHONPATH")]
                                                                             if p]))
-        proc = subprocess.run([sys.executable, "-m", "efem_np.bench.worker", json.dumps(json_safe(job))],
-                              capture_output=True, text=True, timeout=timeout, env=env)
+        proc = subprocess.run(_worker_command(job), capture_output=True, text=True, timeout=timeout, env=env)
         report = records.read_json(report_path)
         if report is None:
             tail = " ".join((proc.stderr or "").strip().splitlines()[-3:])
