@@ -596,25 +596,28 @@ def test_mstep_guard_keeps_the_previous_latent_of_a_proposal_whose_new_one_lost_
         SolverConfig(mstep_guard=1.5)
 
 
-def test_seed_hold_keeps_a_shrinking_component_seed_at_its_best_latent(tmp_path):
+def test_latent_memory_sends_a_shrinking_proposal_back_to_its_best_latent(tmp_path):
     from efem_np.nn import Latent
-    from efem_np.solver.solve import _estimate, _SeedMemory, _Timer
+    from efem_np.solver.solve import _estimate, _LatentMemory, _Timer
 
-    # proposals 0 and 1 are component seeds, 2 and 3 the same crops started otherwise
+    # crops 0 and 2 sit on the first sphere, 1 and 3 on the second
     prior, pts, scene, spheres, pool, rng = _two_spheres_four_crops(tmp_path)
-    cfg = SolverConfig(component_seeds=True, seed_hold=0.8, phase1_steps=15)
+    cfg = SolverConfig(latent_memory=0.8, phase1_steps=15)
 
     def draw(p):
         return np.stack([p.support.row(k)[np.random.default_rng(k).integers(0, p.support.counts[k], prior.n_points)]
                          for k in range(len(p))])
 
-    memory = _SeedMemory()
-    memory.add_seeds([0, 1])
-    first = _estimate(scene, prior, pool, draw(pool), cfg, 0, None, _Timer(), 19, memory=memory)
-    assert sorted(memory.best) == [0, 1] and memory.best[1][0] == first.inliers[1]
+    memory = _LatentMemory()
+    # before the schedule's end the thresholds still move: such a step's inliers are not recorded
+    _estimate(scene, prior, pool, draw(pool), cfg, cfg.schedule_end_step - 1, None, _Timer(), 19, memory=memory)
+    assert memory.best == {}
+    start = cfg.schedule_end_step
+    first = _estimate(scene, prior, pool, draw(pool), cfg, start, None, _Timer(), 19, memory=memory)
+    assert sorted(memory.best) == [0, 1, 2, 3] and memory.best[1][0] == first.inliers[1]
 
     class Shrinking(type(prior)):
-        """A prior that reconstructs the second sphere too small, from whichever proposal."""
+        """A prior that reconstructs the second sphere too small."""
         def encode(self, points):
             lat = super().encode(points)
             scale = lat.scale.copy()
@@ -625,34 +628,31 @@ def test_seed_hold_keeps_a_shrinking_component_seed_at_its_best_latent(tmp_path)
     # each proposal's next draw from its own sphere, as a converged M-step draws
     samples = np.stack([rng.choice(spheres[k % 2], prior.n_points) for k in range(4)])
     runs, stats = {}, {}
-    for hold in (0.0, 0.8):
-        profile, mem = [], _SeedMemory()
-        mem.add_seeds([0, 1])
+    for share in (0.0, 0.8):
+        profile, mem = [], _LatentMemory()
         mem.best = dict(memory.best)
-        runs[hold] = _estimate(scene, prior, first, samples, dataclasses.replace(cfg, seed_hold=hold), 1, None,
-                               _Timer(), 19, profile=profile, memory=mem)
-        stats[hold] = profile[0]
+        runs[share] = _estimate(scene, prior, first, samples, dataclasses.replace(cfg, latent_memory=share),
+                                start + 1, None, _Timer(), 19, profile=profile, memory=mem)
+        stats[share] = profile[0]
     off, on = runs[0.0], runs[0.8]
-    assert off.inliers[1] < 0.8 * first.inliers[1] and off.inliers[3] < 0.8 * first.inliers[3]
-    # the seed goes back to its best latent; the same shrink of a proposal that is no seed stands
-    assert on.latent.scale[1] == first.latent.scale[1] and on.inliers[1] > off.inliers[1]
-    assert on.latent.scale[3] == off.latent.scale[3] and on.inliers[3] == off.inliers[3]
-    for k in (0, 2, 3):
+    for k in (1, 3):
+        assert off.inliers[k] < 0.8 * first.inliers[k]
+        # back on its best latent, explaining more than the shrunken one
+        assert on.latent.scale[k] == first.latent.scale[k] and on.inliers[k] > off.inliers[k]
+    for k in (0, 2):     # no loss, no second evaluation
         np.testing.assert_array_equal(on.support.row(k), off.support.row(k))
-        assert on.stationarity[k] == off.stationarity[k]
-    assert stats[0.8]["seeds_held"] == 1 and "seeds_held" not in stats[0.0]
-    assert stats[0.8]["queries"] == stats[0.0]["queries"] + on.support.counts[1]
+        assert on.stationarity[k] == off.stationarity[k] and on.latent.scale[k] == off.latent.scale[k]
+    assert stats[0.8]["memory_kept"] == 2 and "memory_kept" not in stats[0.0]
+    assert stats[0.8]["queries"] == stats[0.0]["queries"] + on.support.counts[1] + on.support.counts[3]
     # a new phase starts without a memory: the first step only records
     memory.forget()
     again = _estimate(scene, prior, first, samples, cfg, 15, None, _Timer(), 19, memory=memory)
     assert again.latent.scale[1] == off.latent.scale[1] and memory.best[1][0] == again.inliers[1]
-    with pytest.raises(ValueError, match="`seed_hold`"):
-        SolverConfig(component_seeds=True, seed_hold=1.5)
-    with pytest.raises(ValueError, match="`seed_hold`.*component_seeds"):
-        SolverConfig(seed_hold=0.5)
-    for key in ("seed_hold", "mstep_guard"):      # a word, not a share: named, not a TypeError
+    with pytest.raises(ValueError, match="`latent_memory`"):
+        SolverConfig(latent_memory=1.5)
+    for key in ("latent_memory", "mstep_guard"):      # a word, not a share: named, not a TypeError
         with pytest.raises(ValueError, match=f"`{key}`: expected a number"):
-            SolverConfig(component_seeds=True, **{key: "half"})
+            SolverConfig(**{key: "half"})
 
 
 def test_thin_walls_that_touch_are_two_objects_because_each_sees_its_own_points():

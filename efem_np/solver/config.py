@@ -193,19 +193,19 @@ class SolverConfig:
         and which no later step can correct. The encoder sometimes gives one draw of an
         object's points half its scale, and the proposal then loses the object in one step and
         dies. On in the ``mug`` preset (0.5).
-    seed_hold : float
-        Not in the authors' method (0, the default: off; needs ``component_seeds``): a memory for
-        the proposals started on a whole connected component, an object standing apart. Each one
-        remembers, within a phase, the latent of its step with the most inliers; when its inliers
-        fall under this share of that count, the remembered latent is evaluated again at the
-        current step and kept where it explains more of the scene. On a prior that reconstructs
-        a partial view a little too small, EM shrinks such a proposal step by step (each M-step
-        draws only from what the last shape explains) until the scale check or the size limit
-        removes it; there are no neighbours whose points a held latent could take. Only
-        component seeds are held: holding every proposal kept alive the phase-1 proposals that
-        straddle neighbours, at several times the cost. Off in every preset: the most inliers
-        can be an early, too large latent that the looser early thresholds favour (README,
-        "The shrinking proposal").
+    latent_memory : float
+        Not in the authors' method (0, the default: off): a memory of each proposal's best
+        latent. From ``schedule_end_step`` on (where every step uses the same inlier thresholds),
+        each proposal remembers, within a phase, the latent of its step with the most inliers;
+        when its inliers fall under this share of that count, the remembered latent is evaluated
+        again at the current step and kept where it explains more of the scene, as a
+        generalised EM step keeps only an update that does not lose. On a prior that
+        reconstructs a partial view a little too small, EM shrinks a proposal step by step (each
+        M-step draws only from what the last shape explains) until the scale check or the size
+        limit removes it, or its mask covers a third of its object. A memory from the first
+        step went back to early, too large latents, which the looser early thresholds favour.
+        Off in every preset: it finds a tilted mug of a real pile whole and loses mugs on the
+        shelves (README, "The shrinking proposal").
     plane_weight : bool
         Not in the authors' method (True: theirs): whether points on the support planes take E-step
         weight. With False they take none: no M-step draws them, so the encoder only ever sees
@@ -302,7 +302,7 @@ class SolverConfig:
     mask_completion: float = 0.0
     adopt_component_share: float = 1.0
     mstep_guard: float = 0.0
-    seed_hold: float = 0.0
+    latent_memory: float = 0.0
     plane_weight: bool = True
     neighbourhood_scale: float = 0.0
     gradient_band: bool = False
@@ -363,11 +363,8 @@ class SolverConfig:
                 bad(key, f"expected a share in [0, 1] (1: off), got {getattr(self, key)!r}")
         if not self.mstep_guard <= 1:
             bad("mstep_guard", f"expected a share in [0, 1] (0: off), got {self.mstep_guard!r}")
-        if not self.seed_hold <= 1:
-            bad("seed_hold", f"expected a share in [0, 1] (0: off), got {self.seed_hold!r}")
-        if self.seed_hold > 0 and not self.component_seeds:
-            bad("seed_hold", f"{self.seed_hold!r} holds component seeds only and needs component_seeds: true; "
-                             f"set seed_hold to 0 without them")
+        if not self.latent_memory <= 1:
+            bad("latent_memory", f"expected a share in [0, 1] (0: off), got {self.latent_memory!r}")
         if not self.component_link > 0:
             bad("component_link", f"expected a number of point spacings > 0, got {self.component_link!r}")
         if isinstance(self.coarse_fraction, bool) or not isinstance(self.coarse_fraction, (int, float)) \

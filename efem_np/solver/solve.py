@@ -24,8 +24,9 @@ For each episode:
 9. the instances are accepted: their points become unavailable to later episodes.
 
 With ``component_seeds``, step 1 also starts one proposal on each connected component off the
-support planes that may be one object (`efem_np.solver.support`). With ``seed_hold`` too, such a
-seed goes back to the latent of its step with the most inliers when it shrinks below a share of them.
+support planes that may be one object (`efem_np.solver.support`). With ``latent_memory``, a
+proposal goes back to the latent of its step with the most inliers when it shrinks below a share
+of them (`_LatentMemory`).
 
 The step index used by the schedules is global (phase 2 continues the count of phase 1). Phase
 lengths, Ω_joint and the joint removal thresholds come from the first prior's config; everything
@@ -87,8 +88,8 @@ class SolverResult:
         ``weighted``, ``evaluated``, ``lipschitz_seen``; see `efem_np.solver.estep.e_step`) and
         ``encode_s``, ``estep_s`` (seconds); with ``mstep_guard``, ``guard_checked`` (proposals
         whose new latent lost) and ``guard_kept`` (of them, those that kept their previous one),
-        the second evaluations counted in the decoder's work; with ``seed_hold``, ``seeds_held``
-        (component seeds sent back to their best latent of the phase).
+        the second evaluations counted in the decoder's work; with ``latent_memory``,
+        ``memory_kept`` (proposals sent back to their best latent of the phase).
     """
 
     masks: list = field(default_factory=list)
@@ -173,27 +174,28 @@ def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_s
         if (cfg.mstep_guard > 0 and cfg.phase1_steps <= step < last_step and pool.latent is not None
                 and pool.inliers is not None):
             out = _guard_mstep(scene, prior, pool, out, cfg, step, unavailable, last_step, weightless, stats)
-        if memory is not None and cfg.seed_hold > 0 and len(out):
+        # Inlier counts of two steps compare only once the E-step's thresholds have stopped moving
+        # (and the E-step sees every point): before that, the looser early bands favour a latent
+        # too large for its object.
+        if (memory is not None and cfg.latent_memory > 0 and step >= max(cfg.schedule_end_step, cfg.coarse_steps)
+                and len(out)):
             out = memory.hold(scene, prior, out, cfg, step, unavailable, last_step, weightless, stats)
     stats["estep_s"] = time.perf_counter() - start
     return out
 
 
-class _SeedMemory:
-    """``SolverConfig.seed_hold``: the component seeds' best latents of the current phase.
+class _LatentMemory:
+    """``SolverConfig.latent_memory``: every proposal's best latent of the current phase.
 
-    A seed seen for the first time in a phase only records its state; later, one whose inliers
-    fell under ``seed_hold`` times its best count is evaluated again on its best latent and keeps
-    whichever explains more. `forget` starts a new phase: a rejection stage has checked the
-    current latents, and a phase-2 proposal goes back no further than what passed.
+    Only steps from ``schedule_end_step`` on count. A proposal seen for the first time in a phase
+    only records its state; later, one whose inliers fell under ``latent_memory`` times its best
+    count is evaluated again on its best latent and keeps whichever explains more. `forget` starts
+    a new phase: a rejection stage has checked the current latents, and a phase-2 proposal goes
+    back no further than what passed.
     """
 
     def __init__(self):
-        self.seeds: set = set()
         self.best: dict = {}          # proposal id -> (inliers, Latent of one row)
-
-    def add_seeds(self, ids) -> None:
-        self.seeds.update(int(i) for i in ids)
 
     def forget(self) -> None:
         self.best = {}
@@ -202,17 +204,16 @@ class _SeedMemory:
         from ..nn.encoder import Latent
 
         ids = [int(i) for i in pool.ids]
-        rows = [k for k, i in enumerate(ids) if i in self.seeds]
-        lost = np.array([k for k in rows if ids[k] in self.best
-                         and pool.inliers[k] < cfg.seed_hold * self.best[ids[k]][0]], np.int64)
+        lost = np.array([k for k, i in enumerate(ids) if i in self.best
+                         and pool.inliers[k] < cfg.latent_memory * self.best[i][0]], np.int64)
         if len(lost):
             best = Latent.concatenate([self.best[ids[k]][1] for k in lost])
             pool, back = _retry_rows(scene, prior, pool, lost, best, cfg, step, unavailable, last_step, weightless,
                                      stats)
-            stats["seeds_held"] = stats.get("seeds_held", 0) + len(back)
-        for k in rows:
-            if ids[k] not in self.best or pool.inliers[k] > self.best[ids[k]][0]:
-                self.best[ids[k]] = (int(pool.inliers[k]), pool.latent[[k]])   # a list index copies the row
+            stats["memory_kept"] = stats.get("memory_kept", 0) + len(back)
+        for k, i in enumerate(ids):
+            if i not in self.best or pool.inliers[k] > self.best[i][0]:
+                self.best[i] = (int(pool.inliers[k]), pool.latent[[k]])   # a list index copies the row
         return pool
 
 
@@ -331,7 +332,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
         with timer("support"):
             support = scene_support(scene, configs[uses_support.index(True)])
     weightless = [None if c.plane_weight else support.on_plane for c in configs]
-    memory = _SeedMemory() if any(c.seed_hold > 0 for c in configs) else None
+    memory = _LatentMemory() if any(c.latent_memory > 0 for c in configs) else None
     try:
         for episode in range(joint.episodes):
             unavailable = assigned.copy()
@@ -344,8 +345,6 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
                     crops = component_crops(scene, support, available, cfg) if enough and cfg.component_seeds else []
                     pools.append(init_pool(scene, available, count, cfg.init_radius, cfg.init_crop, rng, i, next_id,
                                            anchors_from=anchors_from[i], crops=crops))
-                    if memory is not None and len(crops):
-                        memory.add_seeds(pools[-1].ids[len(pools[-1]) - len(crops):])
                     next_id += len(pools[-1])
             log.debug("episode %d: %s initial proposals", episode, [len(p) for p in pools])
             notify("init", episode=episode, step=None, pools=list(pools))
