@@ -195,7 +195,8 @@ class SolverConfig:
         dies. On in the ``mug`` preset (0.5).
     latent_memory : float
         Not in the authors' method (0, the default: off): a memory of each proposal's best
-        latent. From ``schedule_end_step`` on (where every step uses the same inlier thresholds),
+        latent. From ``schedule_end_step`` on (where every step uses the same inlier thresholds;
+        never during ``coarse_steps``, whose E-steps see a share of the points),
         each proposal remembers, within a phase, the latent of its step with the most inliers;
         when its inliers fall under this share of that count, the remembered latent is evaluated
         again at the current step and kept where it explains more of the scene, as a
