@@ -205,8 +205,9 @@ class SolverConfig:
         M-step draws only from what the last shape explains) until the scale check or the size
         limit removes it, or its mask covers a third of its object. A memory from the first
         step went back to early, too large latents, which the looser early thresholds favour.
-        Off in every preset: it finds a tilted mug of a real pile whole and loses mugs on the
-        shelves (README, "The shrinking proposal").
+        Off in every preset: it finds a tilted mug of a real pile whole, and on shelves it also
+        keeps alive the fits to boards that EM would shrink away (README, "The shrinking
+        proposal").
     plane_weight : bool
         Not in the authors' method (True: theirs): whether points on the support planes take E-step
         weight. With False they take none: no M-step draws them, so the encoder only ever sees
