@@ -187,11 +187,11 @@ def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_s
 class _LatentMemory:
     """``SolverConfig.latent_memory``: every proposal's best latent of the current phase.
 
-    Only steps from ``schedule_end_step`` (and past ``coarse_steps``) on count. A proposal seen for the first time in a phase
-    only records its state; later, one whose inliers fell under ``latent_memory`` times its best
-    count is evaluated again on its best latent and keeps whichever explains more. `forget` starts
-    a new phase: a rejection stage has checked the current latents, and a phase-2 proposal goes
-    back no further than what passed.
+    Only steps from ``schedule_end_step`` (and past ``coarse_steps``) on count. A proposal seen
+    for the first time in a phase only records its state; later, one whose inliers fell under
+    ``latent_memory`` times its best count is evaluated again on its best latent and keeps
+    whichever explains more. `forget` starts a new phase: a rejection stage has checked the
+    current latents, and a phase-2 proposal goes back no further than what passed.
     """
 
     def __init__(self):
