@@ -287,3 +287,22 @@ def test_support_settings_are_checked(bad, match):
     with pytest.raises(ValueError, match=match):
         SolverConfig(**bad)
     assert SolverConfig(support_plane_distance=0.006).scaled(10.0).support_plane_distance == pytest.approx(0.06)
+
+
+def test_a_final_mask_left_on_one_plane_is_dropped():
+    from efem_np.solver.support import drop_planar_masks
+
+    rng = np.random.default_rng(4)
+    wall = cylinder_wall((0, 0, 0), 0.04, 0.1)
+    wall_normals = np.c_[wall[:, :2], np.zeros(len(wall))] / 0.04
+    panel = table(rng, half=0.05)[:, [2, 0, 1]] + [0.2, 0, 0.05]          # an upright board facing x
+    pts = np.concatenate([wall, panel]).astype(np.float32)
+    nrm = np.concatenate([wall_normals, np.tile([1.0, 0, 0], (len(panel), 1))]).astype(np.float32)
+    scene = Scene(pts, nrm, UP)
+    on_wall, on_panel = np.arange(len(wall)), np.arange(len(wall), len(pts))
+    candidates = [dict(mask=on_wall, score=0.5, prior_index=0), dict(mask=on_panel, score=0.4, prior_index=0),
+                  dict(mask=on_panel, score=0.3, prior_index=1)]
+    configs = [SolverConfig(planar_share_th=0.6), SolverConfig()]            # the second prior: check off
+    kept = drop_planar_masks(scene, candidates, configs)
+    assert [c["score"] for c in kept] == [0.5, 0.3]
+    assert kept[0] is candidates[0] and len(candidates) == 3                 # the input list is left as it was

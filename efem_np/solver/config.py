@@ -159,6 +159,9 @@ class SolverConfig:
         (`efem_np.solver.reject.planar_share`). It catches the fits to flat furniture that
         `support_share_th` cannot: a shelf's side panel, too small to be one of the support
         planes. A mug seen from one side has about a third of its mask on its largest such plane.
+        The final masks, after ``mask_completion``, ``adopt_component_share`` and
+        ``mask_support_pieces`` have changed them, are checked once more: shedding a board's top
+        can leave a fit to the board with its underside or a strip of panel alone.
     component_link : float
         Two points off the support planes are connected when they are closer than this many median
         point spacings of the scene (the connected components of component seeds and mask completion).

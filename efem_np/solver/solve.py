@@ -20,7 +20,9 @@ For each episode:
    fitted twice: it is dropped and its mask joins the other's (`efem_np.solver.removal`);
 8. with ``mask_completion``, each mask grows over the points attached to it near its
    reconstruction, and with ``adopt_component_share`` it takes the whole of a connected
-   component it mostly holds alone (`efem_np.solver.support`);
+   component it mostly holds alone (`efem_np.solver.support`), and with ``mask_support_pieces``
+   it sheds the large pieces of the support planes; with ``planar_share_th``, an instance whose
+   mask then lies mostly on one plane is dropped (`drop_planar_masks`);
 9. the instances are accepted: their points become unavailable to later episodes.
 
 With ``component_seeds``, step 1 also starts one proposal on each connected component off the
@@ -53,7 +55,8 @@ from .mstep import encode_pool, sample_independent
 from .proposals import Pool, Scene, init_pool
 from .reject import output_band, prepare_codebook, reject_pool
 from .removal import duplicate_keep, inclusion_keep, mask_matrix, remove_small, surface_overlap_keep
-from .support import adopt_components, complete_masks, component_crops, scene_support, shed_support
+from .support import (adopt_components, complete_masks, component_crops, drop_planar_masks, scene_support,
+                      shed_support)
 
 __all__ = ["SolverResult", "solve"]
 
@@ -438,6 +441,7 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
                     complete_masks(scene, support, candidates, configs, assigned)
                     adopt_components(scene, support, candidates, configs, assigned)
                     shed_support(support, candidates, configs)
+                candidates = drop_planar_masks(scene, candidates, configs)
                 for c in candidates:
                     accepted.append(c)
                     assigned[c["mask"]] = True

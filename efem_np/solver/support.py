@@ -49,7 +49,7 @@ from .config import SolverConfig
 from .proposals import Scene
 
 __all__ = ["SceneSupport", "scene_support", "component_crops", "complete_masks", "adopt_components",
-           "shed_support"]
+           "shed_support", "drop_planar_masks"]
 
 
 @dataclass
@@ -214,3 +214,23 @@ def shed_support(support: SceneSupport, candidates: list, configs) -> None:
     for c in candidates:
         if configs[c["prior_index"]].mask_support_pieces and len(c["mask"]):
             c["mask"] = c["mask"][~large[c["mask"]]]
+
+
+def drop_planar_masks(scene: Scene, candidates: list, configs) -> list:
+    """The candidates whose final ``mask`` passes its prior's ``planar_share_th`` (all of them where
+    that is 1).
+
+    The rejection stage judged each mask before completion, adoption and `shed_support` changed
+    it. A fit to a shelf board holds the board's top, on a support plane, and the underside or a
+    strip of side panel beside it, on none; shedding the top leaves a mask on one plane, which the
+    check exists to reject.
+    """
+    from .reject import planar_share
+
+    keep = []
+    for c in candidates:
+        th = configs[c["prior_index"]].planar_share_th
+        if th < 1 and planar_share(scene, c["mask"], configs[c["prior_index"]]) > th:
+            continue
+        keep.append(c)
+    return keep
