@@ -547,6 +547,10 @@ def _add_make_scenes(subparsers) -> None:
                         "procedural shapes, real meshes at their own size, each times 0.85-1.15)")
     p.add_argument("--width", type=int, default=640, help="camera image width in pixels (default: 640)")
     p.add_argument("--height", type=int, default=480, help="camera image height in pixels (default: 480)")
+    p.add_argument("--voxel", type=float, metavar="M",
+                   help="voxel size of the fused cloud, metres: the point spacing (default: the setup's own, "
+                        "3 mm for table tops, 1.5 cm for chairs, 2.5 cm for a room; a real ScanNet chair "
+                        "has about as few points as one at 4 cm)")
     p.add_argument("--preview", action=argparse.BooleanOptionalAction, default=None,
                    help="write a preview PNG per scene (default: when matplotlib is installed)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -565,6 +569,8 @@ def _cmd_make_scenes(args) -> int:
         raise ValueError(f"--seed must be >= 0; got {args.seed}")
     if args.meshes is not None and not os.path.isdir(args.meshes):
         raise FileNotFoundError(f"--meshes folder {args.meshes} does not exist")
+    if args.voxel is not None and not 0 < args.voxel < 1:
+        raise ValueError(f"--voxel must be a size in metres with 0 < M < 1; got {args.voxel:g}")
     if args.size is not None and not 0 < args.size[0] <= args.size[1] < 10:
         raise ValueError(f"--size must be LO HI in metres with 0 < LO <= HI < 10; got {args.size[0]:g} {args.size[1]:g}")
     preview = args.preview
@@ -576,7 +582,7 @@ def _cmd_make_scenes(args) -> int:
             _note(f"no preview PNGs: they need matplotlib: {install_hint('viz')}")
     done = make_scenes(args.category, args.setup, args.n, args.out, seed=args.seed, meshes=args.meshes,
                        preview=preview, progress=not args.quiet, n_objects=args.objects,
-                       width=args.width, height=args.height, size=args.size)
+                       width=args.width, height=args.height, size=args.size, voxel=args.voxel)
     seconds = sorted(d["seconds"] for d in done)
     print(f"wrote {len(done)} {args.category}/{args.setup} scene{'s' if len(done) != 1 else ''} to {args.out}: "
           f"{min(d['n_objects'] for d in done)}-{max(d['n_objects'] for d in done)} objects, "

@@ -50,6 +50,8 @@ def test_make_scenes_baseline_eval(tmp_path):
      "--meshes folder"),
     (["make-scenes", "--category", "mug", "--setup", "z", "--out", "{tmp}", "--size", "0.2", "0.1"],
      "--size must be LO HI"),
+    (["make-scenes", "--category", "chair", "--setup", "room", "--out", "{tmp}", "--voxel", "0"],
+     "--voxel must be a size in metres"),
     (["eval", "--gt", "{tmp}/nope", "--pred", "{tmp}"], "does not exist"),
     (["baseline", "{tmp}/nope.npz", "--out", "{tmp}"], "does not exist"),
     (["baseline", "{tmp}", "--out", "{tmp}"], "holds no scene"),
@@ -60,6 +62,22 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
     err = capsys.readouterr().err
     assert code == 2
     assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_make_scenes_voxel_sets_the_point_spacing(tmp_path):
+    from efem_np.io import read_scene
+
+    base = ["make-scenes", "--category", "mug", "--setup", "z", "--n", "1", "--objects", "2", "--seed", "5",
+            "--width", "160", "--height", "120", "--quiet", "--no-preview", "--out"]
+    assert cli.main(base + [str(tmp_path / "own")]) == 0
+    assert cli.main(base + [str(tmp_path / "coarse"), "--voxel", "0.02"]) == 0
+    own, coarse = (read_scene(tmp_path / d / "scene_000.npz") for d in ("own", "coarse"))
+    # the same scene, sampled more sparsely over its surfaces (the small images already sample it
+    # more sparsely than the own 3 mm voxels)
+    assert list(coarse["object_names"]) == list(own["object_names"])
+    assert len(coarse["points"]) < len(own["points"]) / 4
+    for g in range(2):
+        assert 0 < (coarse["instance"] == g).sum() < (own["instance"] == g).sum() / 4
 
 
 def test_make_scenes_default_works_without_matplotlib(tmp_path, monkeypatch, capsys):
