@@ -47,6 +47,7 @@ import numpy as np
 
 from .config import SolverConfig
 from .proposals import Scene
+from .reject import planar_share
 
 __all__ = ["SceneSupport", "scene_support", "component_crops", "complete_masks", "adopt_components",
            "shed_support", "drop_planar_masks"]
@@ -225,12 +226,8 @@ def drop_planar_masks(scene: Scene, candidates: list, configs) -> list:
     strip of side panel beside it, on none; shedding the top leaves a mask on one plane, which the
     check exists to reject.
     """
-    from .reject import planar_share
+    def passes(c) -> bool:
+        cfg = configs[c["prior_index"]]
+        return cfg.planar_share_th >= 1 or planar_share(scene, c["mask"], cfg) <= cfg.planar_share_th
 
-    keep = []
-    for c in candidates:
-        th = configs[c["prior_index"]].planar_share_th
-        if th < 1 and planar_share(scene, c["mask"], configs[c["prior_index"]]) > th:
-            continue
-        keep.append(c)
-    return keep
+    return [c for c in candidates if passes(c)]
