@@ -108,12 +108,14 @@ class FateRecorder:
         self._gt_points = np.asarray(gt_points, np.float32)
         self._gt_instance = np.asarray(instance, np.int64)
         self.labels = None           # the instance of every solver point
+        self.solved_points = None    # the points the solver saw (after any downsampling)
         self.stages: list[_Stage] = []
         self.accepted_ids: list[int] = []
 
     def _label(self, scene) -> None:
         from .geometry.neighbors import nearest
 
+        self.solved_points = scene.points
         idx, _ = nearest(self._gt_points, scene.points)
         self.labels = self._gt_instance[idx]
 
@@ -228,7 +230,7 @@ def explain(scene, *, priors=(DEFAULT_FAMILY,), preset=None, seed=0, up_axis: st
         One per ground-truth object, by instance id.
     """
     from .io import read_scene
-    from .segmentation import load_priors, segment, solver_configs
+    from .segmentation import load_priors, segment, solved_configs, solver_configs
 
     data = read_scene(scene) if not isinstance(scene, dict) else scene
     if "instance" not in data:
@@ -241,6 +243,11 @@ def explain(scene, *, priors=(DEFAULT_FAMILY,), preset=None, seed=0, up_axis: st
     seg = segment(points, data.get("normals"), priors=prior_objs, preset=preset, seed=seed, up_axis=up_axis,
                   max_points=max_points, callback=rec)
     object_names = [str(n) for n in np.asarray(data.get("object_names", []))]
+    if rec.solved_points is not None:   # the minimum size as the solve had it (density, downsampling)
+        finite = np.isfinite(points).all(axis=1)
+        if data.get("normals") is not None:
+            finite &= np.isfinite(np.asarray(data["normals"], np.float64)).all(axis=1)
+        configs, _ = solved_configs(configs, rec.solved_points, int(finite.sum()))
     min_size = min(c.min_proposal_size for c in configs)
     fates = []
     for g in np.unique(instance[instance >= 0]):

@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from .families import DEFAULT_FAMILY
-from .geometry.pointcloud import NORMALS_METHOD, downsample, estimate_normals, point_spacing
+from .geometry.pointcloud import NORMALS_METHOD, downsample, estimate_normals, point_spacing, surface_density
 
 __all__ = ["Segmentation", "segment"]
 
@@ -396,6 +396,37 @@ _MIN_SPANS_PER_OBJECT = 8.0
 _TYPICAL_SPACING = 0.005  # m
 
 
+def solved_configs(configs, solve_points, n_points: int) -> tuple[list, str]:
+    """The configs as `solve` gets them for `solve_points` (metres), drawn from `n_points`.
+
+    The size rule counts points, and a count stands for a surface area only at one density:
+    - a config with ``min_size_density`` lowers ``min_proposal_size`` by the solved cloud's
+      surface density over it (at least 1 point) where the cloud is sparser, so the minimum
+      covers the same area; downsampling is thereby accounted for;
+    - any other keeps the input's density: its minimum is scaled by ``len(solve_points) /
+      n_points`` (1 unless `max_points` downsampled the scene).
+
+    Returns the configs (new objects where changed) and a note for `Segmentation.notes` on the
+    density rule ("" when it changed nothing).
+    """
+    ratio = len(solve_points) / n_points
+    density = surface_density(solve_points) if any(c.min_size_density > 0 for c in configs) else 0.0
+    out, lowered = [], []
+    for c in configs:
+        if c.min_size_density > 0:
+            if 0 < density < c.min_size_density:
+                size = max(1, int(round(c.min_proposal_size * density / c.min_size_density)))
+                lowered.append(f"{c.min_proposal_size} to {size}")
+                c = c.replace(min_proposal_size=size)
+        elif ratio != 1:
+            c = c.replace(min_proposal_size=max(1, int(round(c.min_proposal_size * ratio))))
+        out.append(c)
+    if not lowered:
+        return out, ""
+    return out, (f"min_proposal_size lowered ({', '.join(lowered)} points) for the scene's surface density, "
+                 f"{density:.0f} points/m², below the preset's min_size_density")
+
+
 def check_scene_scale(spacing: float, extent: float, configs, names, units: str = "m") -> None:
     """Raise ValueError when a scene, read in metres, cannot hold an object of any of the priors.
 
@@ -476,6 +507,8 @@ def segment(points, normals=None, *, priors=(DEFAULT_FAMILY,), preset=None, seed
         in each proposal's neighbourhood, so this bounds time and memory on dense scans (a
         1M-point scan); a scene below it is solved as it is.
         ``min_proposal_size`` is scaled by the downsampling ratio. None: never downsample.
+        A preset with ``min_size_density`` instead lowers ``min_proposal_size`` wherever the
+        solved cloud is sparser than that density (`solved_configs`).
     callback : callable, optional
         Watches the EM solve (`efem_np.solver.solve.solve`): called with each event (initial
         proposals, E-steps, removals, rejections, acceptance) and the live proposal pools, in the
@@ -554,11 +587,11 @@ def segment(points, normals=None, *, priors=(DEFAULT_FAMILY,), preset=None, seed
         thin_order = np.lexsort(np.concatenate([solve_pts, solve_nrm], axis=1).T[::-1])
         solve_pts, solve_nrm = solve_pts[thin_order], solve_nrm[thin_order]
         nearest = np.argsort(thin_order)[nearest]
-        # The size rule counts points: keep its meaning at the new density.
-        ratio = len(solve_pts) / len(pts)
         notes.append(f"solved on a voxel downsampling to {len(solve_pts)} of {len(pts)} points (max_points); "
                      f"every input point takes its nearest solved point's masks")
-        configs = [c.replace(min_proposal_size=max(1, int(round(c.min_proposal_size * ratio)))) for c in configs]
+    configs, lowered = solved_configs(configs, solve_pts, len(pts))
+    if lowered:
+        notes.append(lowered)
     t_prepare = time.perf_counter() - start
 
     result = solve(solve_pts, solve_nrm, prior_objs, configs, up=up, seed=rng, progress=progress, callback=callback)

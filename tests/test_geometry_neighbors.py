@@ -31,3 +31,24 @@ def test_radius_searches_match_brute_force():
         want = np.flatnonzero(d[k] < 0.2)
         np.testing.assert_array_equal(np.sort(idx[splits[k]:splits[k + 1]]), want)
         np.testing.assert_array_equal(np.sort(ball.query(queries[k], 0.2)), want)
+
+
+def test_surface_density_counts_points_per_area_where_the_nearest_neighbour_cannot():
+    import pytest
+
+    from efem_np.geometry import point_spacing, surface_density
+
+    rng = np.random.default_rng(4)
+    for h in (0.01, 0.04):
+        axis = np.arange(0.0, 2.0, h)
+        gx, gy = np.meshgrid(axis, axis, indexing="ij")
+        plane = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)
+        plane[:, :2] += rng.uniform(-0.2, 0.2, (len(plane), 2)) * h
+        assert 0.85 < surface_density(plane) * h ** 2 < 1.15
+        # two overlapping views: every point twice, a hair apart
+        fused = np.concatenate([plane, plane + rng.normal(scale=0.01 * h, size=plane.shape)])
+        assert 1.7 < surface_density(fused) * h ** 2 < 2.3
+        assert point_spacing(fused) < 0.1 * h              # the nearest neighbour sees only the duplicate
+    assert surface_density(plane[:16]) == 0.0
+    with pytest.raises(ValueError, match="`k`"):
+        surface_density(plane, k=0)

@@ -5,6 +5,8 @@ retrieval, Procrustes and ICP, so these tests check the solver's mechanics and i
 accuracy with a trained mug prior is in test_segment_mug.py.
 """
 
+import re
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -322,6 +324,34 @@ def test_a_dense_scene_is_solved_downsampled_and_every_point_labelled(prior, sce
     assert np.linalg.norm(thin[nearest] - pts, axis=1).max() < 0.05
     with pytest.raises(ValueError, match="`max_points`"):
         efem_np.segment(pts, nrm, priors=(prior,), preset=FAST, max_points=10)
+
+
+def test_the_minimum_size_follows_the_scene_density_where_the_preset_asks(prior, scene):
+    from efem_np.geometry import surface_density
+    from efem_np.segmentation import solved_configs
+
+    pts, nrm, inst = scene
+    density = surface_density(pts)                      # about 62,000 points/m²: 4 mm spacing
+    big = {**FAST, "min_proposal_size": 4000}           # each sphere has about 1,750 points
+    assert len(efem_np.segment(pts, nrm, priors=(prior,), preset=big, seed=0)) == 0
+    # the same minimum, stated at four times this density: 1,000 points here
+    seg = efem_np.segment(pts, nrm, priors=(prior,), preset={**big, "min_size_density": 4 * density}, seed=0)
+    assert ap50(inst, seg.masks, seg.scores) == 1.0
+    lowered = [re.search(r"min_proposal_size lowered \(4000 to (\d+) points\)", note) for note in seg.notes]
+    assert [int(m[1]) for m in lowered if m] == [pytest.approx(1000, rel=0.02)]
+    # never raised, and off at 0 (the authors' fixed count)
+    for setting, size in ((density / 4, 4000), (0.0, 4000), (4 * density, 1000)):
+        (cfg,), note = solved_configs([load_preset("mug", {**big, "min_size_density": setting})], pts, len(pts))
+        assert cfg.min_proposal_size == size and bool(note) == (size != 4000)
+    # a downsampled solve: a fixed count follows the ratio of points, a stated density the new density alone
+    every_other = pts[::2]
+    (fixed, by_density), _ = solved_configs([load_preset("mug", big),
+                                             load_preset("mug", {**big, "min_size_density": 4 * density})],
+                                            every_other, len(pts))
+    assert fixed.min_proposal_size == 2000
+    assert by_density.min_proposal_size == round(4000 * surface_density(every_other) / (4 * density))
+    with pytest.raises(ValueError, match="`min_size_density`"):
+        load_preset("mug", {"min_size_density": -1.0})
 
 
 def test_callback_sees_every_stage_and_changes_nothing(prior, scene, seg):

@@ -6,7 +6,7 @@
 - `camera`: the one pinhole depth camera, and the views around an object;
 - `surface`: marching cubes of a signed distance function, coarse to fine;
 - `planes`: a scene's dominant planes;
-- `pointcloud`: point spacing, normals, voxel downsampling;
+- `pointcloud`: point spacing, surface density, normals, voxel downsampling;
 - `neighbors`: every nearest-neighbour and radius search, and connected components, over Open3D.
 
 The names below are importable from here; each module is imported when one of its names is first
@@ -27,7 +27,7 @@ _EXPORTS = {
     "camera": ("DepthView", "depth_view", "DEFAULT_ELEVATION_RANGE", "camera_positions", "render_depth_views"),
     "surface": ("extract_surface",),
     "planes": ("find_planes",),
-    "pointcloud": ("point_spacing", "NORMALS_METHOD", "estimate_normals", "downsample"),
+    "pointcloud": ("point_spacing", "surface_density", "NORMALS_METHOD", "estimate_normals", "downsample"),
     "neighbors": ("KnnIndex", "nearest", "RadiusIndex", "BallIndex", "connected_components"),
 }
 _MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}

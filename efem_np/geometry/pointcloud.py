@@ -1,6 +1,7 @@
 """Point-cloud helpers over Open3D: sampling scale, normals and voxel downsampling.
 
 - `point_spacing`: a cloud's median nearest-neighbour distance, the scale of its sampling.
+- `surface_density`: a cloud's median points per unit of surface area, from its k-th neighbours.
 - `estimate_normals`: Open3D's PCA normals (hybrid search, radius a multiple of the spacing),
   oriented towards a viewpoint far above the cloud, as for a camera looking down at a table
   (`NORMALS_METHOD` says so in words).
@@ -16,7 +17,7 @@ import numpy as np
 
 from .neighbors import KnnIndex
 
-__all__ = ["point_spacing", "NORMALS_METHOD", "estimate_normals", "downsample"]
+__all__ = ["point_spacing", "surface_density", "NORMALS_METHOD", "estimate_normals", "downsample"]
 
 
 def point_spacing(points: np.ndarray, *, max_queries: int = 50_000) -> float:
@@ -36,6 +37,26 @@ def point_spacing(points: np.ndarray, *, max_queries: int = 50_000) -> float:
     queries = pts[np.random.default_rng(0).choice(len(pts), max_queries, replace=False)]
     _, sq = KnnIndex(pts).search(queries, 2)  # the first neighbour is the query itself
     return float(np.sqrt(np.median(sq[:, 1])))
+
+
+def surface_density(points: np.ndarray, *, k: int = 16, max_queries: int = 20_000) -> float:
+    """Median points per unit of surface area: k / (π r_k²), r_k the distance to the k-th neighbour.
+
+    A fused multi-view scan has near-duplicate points wherever views overlap, so its nearest
+    neighbour (`point_spacing`) can be far closer than its sampling; k neighbours span a patch
+    of surface and count what lies on it. Over at most `max_queries` points drawn with a fixed
+    seed, each searched against the whole cloud. 0 for a cloud of at most `k` points.
+    """
+    if not isinstance(k, (int, np.integer)) or k < 1:
+        raise ValueError(f"The parameter `k` must be an int >= 1, got {k!r}")
+    if len(points) <= k:
+        return 0.0
+    pts = np.ascontiguousarray(points, dtype=np.float32)
+    queries = pts if len(pts) <= max_queries else pts[np.random.default_rng(0).choice(len(pts), max_queries,
+                                                                                        replace=False)]
+    _, sq = KnnIndex(pts).search(queries, k + 1)  # the first neighbour is the query itself
+    r2 = float(np.median(sq[:, k]))
+    return k / (np.pi * r2) if r2 > 0 else float("inf")
 
 
 #: How `estimate_normals` orients its normals, in words (`segment` quotes it in its notes).

@@ -75,6 +75,11 @@ class SolverConfig:
         else 100])); sdf in canonical units, deg in degrees.
     min_proposal_size : int
         A proposal with fewer inlier points is removed.
+    min_size_density : float
+        The surface density (points per m², `efem_np.geometry.surface_density`) at which
+        ``min_proposal_size`` holds. `efem_np.segment` lowers the minimum in proportion on a
+        sparser scene, so that it stands for the same surface area; never raises it. 0 (the
+        authors'): a fixed count, so a sparse scan's objects can fall below it whole.
     dedup_iou, dedup_sdf_th : float
         Phase-1 duplicate removal: masks |sdf| < dedup_sdf_th, duplicates at IoU ≥ dedup_iou.
     joint_dedup_iou, joint_dedup_sdf_th, inclusion_th : float
@@ -267,6 +272,7 @@ class SolverConfig:
     normal_k: tuple = (0.003, 0.006)
     normal_th: tuple = (90.0, 60.0)
     min_proposal_size: int = 300
+    min_size_density: float = 0.0
     dedup_iou: float = 0.7
     dedup_sdf_th: float = 0.04
     joint_dedup_iou: float = 0.7
