@@ -92,6 +92,12 @@ def test_result_file_follows_the_contract(tmp_path):
 def test_setup_and_category_defaults():
     assert DBSCANConfig.for_category("mug").max_planes == 1
     assert DBSCANConfig.for_category("mug", "shelf").max_planes == 6
+    room, sparse = DBSCANConfig.for_category("chair", "room"), DBSCANConfig.for_category("chair", "room", voxel=0.04)
+    assert sparse.eps == pytest.approx(room.eps * 0.04 / 0.025)
+    assert sparse.plane_distance == pytest.approx(room.plane_distance * 0.04 / 0.025)
+    assert DBSCANConfig.for_category("mug", voxel=0.003) == DBSCANConfig.for_category("mug")
+    with pytest.raises(ValueError, match="`voxel`"):
+        DBSCANConfig.for_category("chair", "room", voxel=0.0)
     chair = DBSCANConfig.for_category("chair", eps=0.03)
     assert (chair.eps, chair.plane_distance, chair.max_size) == (0.03, 0.02, 2.0)
 

@@ -269,7 +269,8 @@ def test_cli_list_prints_the_sets(capsys, tmp_path):
     assert cli.main(["bench", "--out", str(tmp_path), "--list", "--no-meshes", "--no-dev-scenes",
                      "--setups", "chair,kitchen"]) == 0
     assert capsys.readouterr().out.split() == ["generated/chair_z", "generated/chair_so3", "generated/chair_pile",
-                                               "generated/chair_room", "generated/kitchen_pile"]
+                                               "generated/chair_room", "generated/kitchen_pile",
+                                               "generated/chair_room_sparse"]
 
 
 def test_quick_with_setups_takes_those_sets_of_the_full_suite(capsys, tmp_path):
@@ -290,6 +291,11 @@ def test_range_end_sets_make_their_scenes_at_the_range_end(capsys, tmp_path):
     assert spec_z["seed"] == spec_w["seed"] and (wide.category, wide.setup) == ("mug", "z")
     # the quick suite has none
     assert not any(s.name.endswith("_wide") for s in bench.suite_sets(quick=True))
+    # rooms as sparse as a real scan: their own voxel, and DBSCAN's lengths follow it
+    (sparse,) = bench.select_sets(bench.suite_sets(), "chair_room_sparse")
+    [(_, [(_, spec)])] = suite.scene_plan(tmp_path, [sparse], 1, 0, False, None)
+    assert spec["settings"]["voxel"] == 0.04 and (sparse.category, sparse.setup) == ("chair", "room")
+    assert records.dbscan_key("chair", "room", "x", voxel=0.04) != records.dbscan_key("chair", "room", "x")
 
 
 @pytest.mark.skipif(not Path("/proc/self/status").is_file(), reason="reads VmHWM from /proc (Linux only)")

@@ -72,12 +72,13 @@ def efem_key(prior, prior_sha256, preset, settings: str, seed: int, scene_sha1: 
             "settings": settings, "seed": seed, "scene_sha1": scene_sha1}
 
 
-def dbscan_key(category: str, setup: str, scene_sha1: str) -> dict:
-    """The key of a DBSCAN result: the label and the configuration it clusters with, and the scene's content."""
+def dbscan_key(category: str, setup: str, scene_sha1: str, voxel: float | None = None) -> dict:
+    """The key of a DBSCAN result: the label and the configuration it clusters with (`voxel`: the
+    set's own voxel size, where not the setup's), and the scene's content."""
     from ..evaluation import DBSCANConfig
 
     return {"version": RECORD_VERSION, "category": category, "scene_sha1": scene_sha1,
-            "config": asdict(DBSCANConfig.for_category(category, setup))}
+            "config": asdict(DBSCANConfig.for_category(category, setup, voxel=voxel))}
 
 
 def settings_digest(preset, prior_spec, category) -> str:

@@ -386,8 +386,9 @@ def run_suite(out, *, quick: bool = False, scenes_per_setup=None, setups=None, m
                     else:
                         group = "+" in bset.category or len(getattr(FAMILIES.get(bset.category), "categories", ())) > 1
                         cat = "object" if group else bset.category
-                        job.update(category=cat, setup=bset.setup)
-                        key = records.dbscan_key(cat, bset.setup, srec["sha1"])
+                        voxel = bset.scene_settings.get("voxel")
+                        job.update(category=cat, setup=bset.setup, voxel=voxel)
+                        key = records.dbscan_key(cat, bset.setup, srec["sha1"], voxel=voxel)
                     rec = _run_job(job, key, out / rel / f"{path.stem}.json", timeout)
                     rec["result"] = str(result)
                     counts["runs_reused" if rec.get("skipped") else "runs"] += 1

@@ -1,10 +1,11 @@
 """What the benchmark runs: its sets of scenes, where their scenes come from, and the methods' priors.
 
-**The sets.** Fourteen sets of scenes from `efem_np.scenes` (`SUITE`): mugs ``z``, ``so3``,
+**The sets.** Fifteen sets of scenes from `efem_np.scenes` (`SUITE`): mugs ``z``, ``so3``,
 ``pile``, ``tree``, ``box``, ``shelf``; chairs ``z``, ``so3``, ``pile``, ``room``; kitchen ``pile``
 (bottles, bowls, cans and mugs); and at the ends of the categories' size ranges
 (`RANGE_END_SUITE`), mugs 15-19 cm across with the handle (``mug_z_wide``, ``mug_pile_wide``)
-and bowls 20-25 cm across (``bowl_pile_wide``). Each set is made twice:
+and bowls 20-25 cm across (``bowl_pile_wide``), and at the sparse end of real scans, chair rooms
+at 4 cm voxels (``chair_room_sparse``; DBSCAN's lengths follow the voxel). Each set is made twice:
 
 - ``generated``: procedural shapes. The generator draws their shape seeds from 3,000,000 up
   (`efem_np.scenes.generate.HELD_OUT_SEED`), disjoint from the priors' training (0..499) and
@@ -49,9 +50,10 @@ SUITE = (("mug", "z"), ("mug", "so3"), ("mug", "pile"), ("mug", "tree"), ("mug",
 """(category, setup) of the full suite's sets."""
 
 RANGE_END_SUITE = (("mug", "z", "wide", {"size": [0.15, 0.19]}), ("mug", "pile", "wide", {"size": [0.15, 0.19]}),
-                   ("bowl", "pile", "wide", {"size": [0.20, 0.25]}))
-"""(category, setup, name suffix, scene settings) of the sets at the ends of a category's sizes:
-the widest mugs (the longest side, which holds the handle) and the widest bowls."""
+                   ("bowl", "pile", "wide", {"size": [0.20, 0.25]}), ("chair", "room", "sparse", {"voxel": 0.04}))
+"""(category, setup, name suffix, scene settings) of the sets at the ends of a category's sizes and
+densities: the widest mugs (the longest side, which holds the handle), the widest bowls, and rooms
+as sparse as a real ScanNet scan (chairs of 500-1,000 points)."""
 
 QUICK_SUITE = (("mug", "z"),)
 QUICK_SCENE = {"n_objects": 3, "width": 320, "height": 240}

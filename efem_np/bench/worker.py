@@ -85,7 +85,7 @@ def run_job(job: dict) -> dict:
             report["n_instances"] = len(seg)
             report["timings"] = {k: float(v) for k, v in seg.timings.items()}
         else:
-            cfg = DBSCANConfig.for_category(job["category"], job.get("setup"))
+            cfg = DBSCANConfig.for_category(job["category"], job.get("setup"), voxel=job.get("voxel"))
             res = dbscan_segment(scene["points"], category=job["category"], config=cfg)
             seconds, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
             write_baseline_result(job["result"], res, config=cfg)

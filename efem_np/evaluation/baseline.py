@@ -57,7 +57,8 @@ class DBSCANConfig:
     seed: int = 0
 
     @classmethod
-    def for_category(cls, category: str, setup: str | None = None, **overrides) -> "DBSCANConfig":
+    def for_category(cls, category: str, setup: str | None = None, *, voxel: float | None = None,
+                     **overrides) -> "DBSCANConfig":
         """Defaults for table-top objects (3 mm voxels), or for chairs (1.5 cm voxels, metre-sized objects).
 
         `eps` is 5/3 of the scenes' voxel size in both: just over the spacing of neighbouring
@@ -66,6 +67,8 @@ class DBSCANConfig:
         otherwise join every object into one blob); elsewhere that would cut planes through
         groups of objects, so only the support is removed. A chair ``room`` (2.5 cm voxels) removes
         up to six planes too, its floor and walls, each holding at least 3 % of the scene.
+        `voxel` (m), for scenes made at another voxel size than the setup's own
+        (`efem_np.scenes.generate.scene_defaults`): `eps` and `plane_distance` are scaled by the ratio.
         """
         base = cls()
         if category == "chair":
@@ -75,6 +78,12 @@ class DBSCANConfig:
             base = replace(base, plane_distance=0.03, eps=0.042, max_planes=6, min_plane_fraction=0.03)
         if setup == "shelf":
             base = replace(base, max_planes=6, min_plane_fraction=0.05)
+        if voxel is not None:
+            from ..scenes.generate import scene_defaults
+
+            check_scalar(voxel, "voxel", low=0, low_inclusive=False)
+            ratio = float(voxel) / scene_defaults(category, setup)["voxel"]
+            base = replace(base, eps=base.eps * ratio, plane_distance=base.plane_distance * ratio)
         return replace(base, **overrides)
 
 
