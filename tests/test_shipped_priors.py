@@ -10,10 +10,12 @@ from efem_np.geometry import MeshSDF, normalize_mesh, render_depth_views
 from efem_np.prior import load_prior, shipped_priors
 
 PRIORS = shipped_priors()
-# Minimum occupancy IoU of one held-out generated shape reconstructed from 4 depth views. Set
-# below what each shipped prior measured (weights/TRAINING.md), so a broken prior or a broken
-# inference path fails while retraining noise does not.
-MIN_IOU = {"mug": 0.40, "kitchen": 0.15, "chair": 0.15}
+# Minimum median occupancy IoU of five held-out generated shapes, each reconstructed from 4 depth
+# views. Set just below what each shipped prior measured (weights/TRAINING.md), so a broken prior
+# or a broken inference path fails. The median, because one shape swings between exports far
+# more than the prior's quality does.
+MIN_IOU = {"mug": 0.40, "kitchen": 0.38, "chair": 0.37}
+HELD_OUT_SHAPES = 5
 
 
 @pytest.mark.parametrize("name", PRIORS)
@@ -43,17 +45,19 @@ def _views_input(prior, mesh, n_views, rng, **camera):
 
 
 @pytest.mark.parametrize("name", [p for p in PRIORS if p in MIN_IOU])
-def test_shipped_prior_reconstructs_a_held_out_shape(name):
+def test_shipped_prior_reconstructs_held_out_shapes(name):
     prior = load_prior(name)
     category = prior.categories[0] if name != "kitchen" else "mug"
-    mesh = normalize_mesh(shapes.generate(category, 3_000_000))[0]
-    rng = np.random.default_rng(1)
-    lat = prior.encode(_views_input(prior, mesh, 4, rng))
-    q = rng.uniform(-0.55, 0.55, size=(20_000, 3))
-    truth = MeshSDF(mesh).signed_distance(q) <= 0
-    pred = prior.sdf(lat, q) <= 0
-    iou = np.sum(truth & pred) / np.sum(truth | pred)
-    assert iou >= MIN_IOU[name], f"{name}: IoU {iou:.3f} < {MIN_IOU[name]}"
+    ious = []
+    for seed in range(3_000_000, 3_000_000 + HELD_OUT_SHAPES):
+        mesh = normalize_mesh(shapes.generate(category, seed))[0]
+        rng = np.random.default_rng(1)
+        lat = prior.encode(_views_input(prior, mesh, 4, rng))
+        q = rng.uniform(-0.55, 0.55, size=(20_000, 3))
+        truth = MeshSDF(mesh).signed_distance(q) <= 0
+        pred = prior.sdf(lat, q) <= 0
+        ious.append(np.sum(truth & pred) / np.sum(truth | pred))
+    assert np.median(ious) >= MIN_IOU[name], f"{name}: median IoU {np.median(ious):.3f} < {MIN_IOU[name]}"
 
 
 def _chamfer_percent(mesh, truth, rng):
