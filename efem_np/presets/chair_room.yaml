@@ -22,6 +22,7 @@ sdf_th: [0.2, 0.15]
 normal_k: [0.002, 0.003]     # per degree
 normal_th: [120.0, 70.0]     # degrees
 min_proposal_size: 300
+min_size_density: 2500.0     # points/m² at which the 300 holds; a sparser scan lowers it in proportion (not the authors')
 dedup_iou: 0.8
 dedup_sdf_th: 0.04
 joint_dedup_iou: 0.7
