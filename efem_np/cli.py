@@ -548,9 +548,9 @@ def _add_make_scenes(subparsers) -> None:
     p.add_argument("--width", type=int, default=640, help="camera image width in pixels (default: 640)")
     p.add_argument("--height", type=int, default=480, help="camera image height in pixels (default: 480)")
     p.add_argument("--voxel", type=float, metavar="M",
-                   help="voxel size of the fused cloud, metres: one point per occupied voxel (default: the setup's own, "
-                        "3 mm for table tops, 1.5 cm for chairs, 2.5 cm for a room; a real ScanNet chair "
-                        "has about as few points as one at 4 cm)")
+                   help="voxel size of the fused cloud, metres: one point per occupied voxel (default: the "
+                        "setup's own, 3 mm for table tops, 1.5 cm for chairs, 2.5 cm for a room; a real ScanNet "
+                        "chair has about as few points as one at 4 cm)")
     p.add_argument("--preview", action=argparse.BooleanOptionalAction, default=None,
                    help="write a preview PNG per scene (default: when matplotlib is installed)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -775,7 +775,8 @@ def _add_bench(subparsers) -> None:
         "bench", help="run the benchmark suite (EFEM and DBSCAN) and write a markdown table",
         description="Run a fixed benchmark suite: mug z/so3/pile/tree/box/shelf, chair z/so3/pile/room and kitchen "
                     "pile, and at the ends of the ranges the widest mugs and bowls and chair rooms as sparse as "
-                    "ScanNet (mug_z_wide, mug_pile_wide, bowl_pile_wide, chair_room_sparse), from generated shapes with held-out seeds and from real meshes (--meshes), plus "
+                    "ScanNet (mug_z_wide, mug_pile_wide, bowl_pile_wide, chair_room_sparse), from generated "
+                    "shapes with held-out seeds and from real meshes (--meshes), plus "
                     "development scenes (--dev-scenes); both default to the folders meshes/ and scenes/ of "
                     "$EFEM_NP_DATA when that is set. Scores EFEM "
                     "(the shipped prior of each category) and the plane + DBSCAN baseline by AP / AP50 / AP25, "

@@ -229,6 +229,7 @@ def explain(scene, *, priors=(DEFAULT_FAMILY,), preset=None, seed=0, up_axis: st
     fates : list of ObjectFate
         One per ground-truth object, by instance id.
     """
+    from ._validate import as_point_cloud
     from .io import read_scene
     from .segmentation import load_priors, segment, solved_configs, solver_configs
 
@@ -244,10 +245,10 @@ def explain(scene, *, priors=(DEFAULT_FAMILY,), preset=None, seed=0, up_axis: st
                   max_points=max_points, callback=rec)
     object_names = [str(n) for n in np.asarray(data.get("object_names", []))]
     if rec.solved_points is not None:   # the minimum size as the solve had it (density, downsampling)
-        finite = np.isfinite(points).all(axis=1)
-        if data.get("normals") is not None:
-            finite &= np.isfinite(np.asarray(data["normals"], np.float64)).all(axis=1)
-        configs, _ = solved_configs(configs, rec.solved_points, int(finite.sum()))
+        # the points segment kept: its own input rule drops rows with a non-finite point or normal
+        kept = as_point_cloud(points, "points", normals=data.get("normals"), min_points=0, finite="drop",
+                              zero_normals="mask").keep
+        configs, _ = solved_configs(configs, rec.solved_points, int(np.count_nonzero(kept)))
     min_size = min(c.min_proposal_size for c in configs)
     fates = []
     for g in np.unique(instance[instance >= 0]):

@@ -34,9 +34,15 @@ def point_spacing(points: np.ndarray, *, max_queries: int = 50_000) -> float:
         pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
         return float(np.median(np.asarray(pcd.compute_nearest_neighbor_distance())))
     pts = np.ascontiguousarray(points, dtype=np.float32)
-    queries = pts[np.random.default_rng(0).choice(len(pts), max_queries, replace=False)]
-    _, sq = KnnIndex(pts).search(queries, 2)  # the first neighbour is the query itself
+    _, sq = KnnIndex(pts).search(_queries(pts, max_queries), 2)  # the first neighbour is the query itself
     return float(np.sqrt(np.median(sq[:, 1])))
+
+
+def _queries(pts: np.ndarray, max_queries: int) -> np.ndarray:
+    """All of `pts`, or `max_queries` of them drawn with a fixed seed, so a statistic is repeatable."""
+    if len(pts) <= max_queries:
+        return pts
+    return pts[np.random.default_rng(0).choice(len(pts), max_queries, replace=False)]
 
 
 def surface_density(points: np.ndarray, *, k: int = 16, max_queries: int = 20_000) -> float:
@@ -52,9 +58,7 @@ def surface_density(points: np.ndarray, *, k: int = 16, max_queries: int = 20_00
     if len(points) <= k:
         return 0.0
     pts = np.ascontiguousarray(points, dtype=np.float32)
-    queries = pts if len(pts) <= max_queries else pts[np.random.default_rng(0).choice(len(pts), max_queries,
-                                                                                        replace=False)]
-    _, sq = KnnIndex(pts).search(queries, k + 1)  # the first neighbour is the query itself
+    _, sq = KnnIndex(pts).search(_queries(pts, max_queries), k + 1)  # the first neighbour is the query itself
     r2 = float(np.median(sq[:, k]))
     return k / (np.pi * r2) if r2 > 0 else float("inf")
 
