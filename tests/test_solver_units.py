@@ -673,11 +673,12 @@ def test_thin_walls_that_touch_are_two_objects_because_each_sees_its_own_points(
 
 def test_chair_room_is_the_chair_preset_with_anchors_off_the_planes():
     # ... as the chair preset was before its component seeds, mask completion, plane normal test,
-    # support-piece masks and second episode, which were not measured together with the anchors
+    # support-piece masks, latent memory and second episode, which were not measured together
+    # with the anchors
     room, chair = load_preset("chair_room").to_dict(), load_preset("chair").to_dict()
     changed = {k for k in room if room[k] != chair[k]}
     later = {"component_seeds", "mask_completion", "adopt_component_share", "support_normal_angle",
-             "mask_support_pieces"}
+             "mask_support_pieces", "latent_memory"}
     rounds = {"episodes", "init_count"}
     assert changed == {"anchor_planes", "description"} | later | rounds and room["anchor_planes"] == 6
     default = SolverConfig().to_dict()

@@ -47,3 +47,5 @@ support_normal_angle: 60     # a support plane's points face along its normal: c
 mask_completion: 0.3         # not the authors': masks grow over attached points this near the reconstruction
 adopt_component_share: 0.5   # not the authors': a mask holding most of a component no other instance touches takes all of it
 mask_support_pieces: true    # not the authors': masks take objects' flat tops (small pieces of a later support plane) and shed the floor ring
+latent_memory: 0.8           # not the authors': from schedule_end_step on, a proposal whose inliers fall under 0.8 of
+                             #   its best goes back to that latent where it explains more (the chair prior shrinks onto parts)

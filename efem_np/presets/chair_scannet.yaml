@@ -42,3 +42,5 @@ confidence_coverage_th: 0.4
 mesh_resolution: 128
 mesh_coarse: 32
 gradient_band: true           # speed, same result: SDF gradients only where |sdf| is near enough for an angle to count
+latent_memory: 0.8           # not the authors': from schedule_end_step on, a proposal whose inliers fall under 0.8 of
+                             #   its best goes back to that latent where it explains more (the chair prior shrinks onto parts)

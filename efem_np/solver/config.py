@@ -213,9 +213,10 @@ class SolverConfig:
         M-step draws only from what the last shape explains) until the scale check or the size
         limit removes it, or its mask covers a third of its object. A memory from the first
         step went back to early, too large latents, which the looser early thresholds favour.
-        Off in every preset: it finds a tilted mug of a real pile whole, and on shelves it also
-        keeps alive the fits to boards that EM would shrink away (README, "The shrinking
-        proposal").
+        On in the ``chair`` and ``chair_scannet`` presets (0.8), where the chair prior shrinks
+        proposals onto parts of chairs. Off in the mug and kitchen presets: it finds a tilted mug
+        of a real pile whole, and on shelves it also keeps alive the fits to boards that EM
+        would shrink away (README, "The shrinking proposal").
     plane_weight : bool
         Not in the authors' method (True: theirs): whether points on the support planes take E-step
         weight. With False they take none: no M-step draws them, so the encoder only ever sees
