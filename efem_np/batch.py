@@ -261,7 +261,9 @@ def _connect(client, n_workers, threads):
     if client is None:
         cluster = distributed.LocalCluster(
             n_workers=n_workers, threads_per_worker=threads, processes=True, dashboard_address=None,
-            silence_logs=logging.ERROR,
+            # No dashboard, but the scheduler still serves its health routes over HTTP, by default
+            # on port 8787: any free port instead, so a dashboard already there is no conflict.
+            scheduler_kwargs={"dashboard_address": ":0"}, silence_logs=logging.ERROR,
             env={"EFEM_NP_THREADS": str(threads), "OMP_NUM_THREADS": str(threads),
                  "NUMBA_NUM_THREADS": str(threads), "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"})
         return distributed.Client(cluster), cluster, True

@@ -8,6 +8,7 @@ files must be reported while the others complete, and a second run must skip the
 
 from __future__ import annotations
 
+import socket
 import subprocess
 import sys
 
@@ -60,7 +61,8 @@ def scenes(tmp_path_factory):
 @pytest.fixture(scope="module")
 def client():
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                                  silence_logs=40) as cluster, distributed.Client(cluster) as c:
+                                  scheduler_kwargs={"dashboard_address": ":0"}, silence_logs=40) as cluster, \
+            distributed.Client(cluster) as c:
         yield c
 
 
@@ -227,3 +229,19 @@ def test_scannet_folders_give_their_scans_and_the_scannet_layout(prior, client, 
         want = read_submission(tmp_path / "seq" / f"scene{k:04d}_00.txt")
         np.testing.assert_array_equal(got["masks"], want["masks"])
         np.testing.assert_array_equal(got["scores"], want["scores"])
+
+
+def test_its_own_cluster_starts_while_the_default_dashboard_port_is_taken():
+    # another cluster's dashboard (or anything else) on port 8787 must not stop segment_many
+    with socket.socket() as taken:
+        try:
+            taken.bind(("0.0.0.0", 8787))
+            taken.listen()
+        except OSError:
+            pass                      # already taken by something else: the case itself
+        client, cluster, ours = batch._connect(None, 1, 1)
+        try:
+            assert ours and client.submit(sum, [1, 2]).result() == 3
+        finally:
+            client.close()
+            cluster.close()
