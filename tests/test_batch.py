@@ -60,10 +60,13 @@ def scenes(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def client():
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                                  scheduler_kwargs={"dashboard_address": ":0"}, silence_logs=40) as cluster, \
-            distributed.Client(cluster) as c:
+    # the cluster segment_many starts for itself, here shared by the module's tests
+    c, cluster, _ = batch._connect(None, 2, 1)
+    try:
         yield c
+    finally:
+        c.close()
+        cluster.close()
 
 
 @pytest.fixture(scope="module")
