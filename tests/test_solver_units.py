@@ -615,6 +615,12 @@ def test_latent_memory_sends_a_shrinking_proposal_back_to_its_best_latent(tmp_pa
     start = cfg.schedule_end_step
     first = _estimate(scene, prior, pool, draw(pool), cfg, start, None, _Timer(), 19, memory=memory)
     assert sorted(memory.best) == [0, 1, 2, 3] and memory.best[1][0] == first.inliers[1]
+    # started at phase 2 (latent_memory_start), it records nothing in phase 1
+    late_cfg, late = dataclasses.replace(cfg, latent_memory_start=cfg.phase1_steps), _LatentMemory()
+    _estimate(scene, prior, pool, draw(pool), late_cfg, start, None, _Timer(), 19, memory=late)
+    assert late.best == {}
+    _estimate(scene, prior, pool, draw(pool), late_cfg, cfg.phase1_steps, None, _Timer(), 19, memory=late)
+    assert sorted(late.best) == [0, 1, 2, 3]
 
     class Shrinking(type(prior)):
         """A prior that reconstructs the second sphere too small."""
@@ -644,12 +650,23 @@ def test_latent_memory_sends_a_shrinking_proposal_back_to_its_best_latent(tmp_pa
         assert on.stationarity[k] == off.stationarity[k] and on.latent.scale[k] == off.latent.scale[k]
     assert stats[0.8]["memory_kept"] == 2 and "memory_kept" not in stats[0.0]
     assert stats[0.8]["queries"] == stats[0.0]["queries"] + on.support.counts[1] + on.support.counts[3]
+    # with latent_memory_last off, never at the last step: its E-step makes the output
+    profile, mem = [], _LatentMemory()
+    mem.best = dict(memory.best)
+    last = _estimate(scene, prior, first, samples, dataclasses.replace(cfg, latent_memory_last=False), start + 1,
+                     None, _Timer(), start + 1, profile=profile, memory=mem)
+    assert "memory_kept" not in profile[0] and last.latent.scale[1] == off.latent.scale[1]
     # a new phase starts without a memory: the first step only records
     memory.forget()
     again = _estimate(scene, prior, first, samples, cfg, 15, None, _Timer(), 19, memory=memory)
     assert again.latent.scale[1] == off.latent.scale[1] and memory.best[1][0] == again.inliers[1]
     with pytest.raises(ValueError, match="`latent_memory`"):
         SolverConfig(latent_memory=1.5)
+    with pytest.raises(ValueError, match="`latent_memory_last`: expected true or false"):
+        SolverConfig(latent_memory_last="no")
+    for start in (-2, 1.5, True):
+        with pytest.raises(ValueError, match="`latent_memory_start`: expected a step"):
+            SolverConfig(latent_memory_start=start)
     for key in ("latent_memory", "mstep_guard"):      # a word, not a share: named, not a TypeError
         with pytest.raises(ValueError, match=f"`{key}`: expected a number"):
             SolverConfig(**{key: "half"})

@@ -217,6 +217,15 @@ class SolverConfig:
         proposals onto parts of chairs. Off in the mug and kitchen presets: it finds a tilted mug
         of a real pile whole, and on shelves it also keeps alive the fits to boards that EM
         would shrink away (README, "The shrinking proposal").
+    latent_memory_start : int
+        The first step whose inliers the memory counts (-1, the default: ``schedule_end_step``).
+        Never earlier than ``coarse_steps``. Set to ``phase1_steps``, the memory works in phase 2
+        only: phase 1 lets the hundreds of fits to nothing shrink away as before, and only the
+        candidates that passed the first rejection stage are held.
+    latent_memory_last : bool
+        Whether the memory may hold a proposal at the last step (True, the default). That step's
+        E-step makes the output masks and its scores. A latent held there was never re-encoded
+        from its own samples, and on shelves the held mugs scored under false fits (README).
     plane_weight : bool
         Not in the authors' method (True: theirs): whether points on the support planes take E-step
         weight. With False they take none: no M-step draws them, so the encoder only ever sees
@@ -315,6 +324,8 @@ class SolverConfig:
     adopt_component_share: float = 1.0
     mstep_guard: float = 0.0
     latent_memory: float = 0.0
+    latent_memory_start: int = -1
+    latent_memory_last: bool = True
     plane_weight: bool = True
     neighbourhood_scale: float = 0.0
     gradient_band: bool = False
@@ -362,7 +373,8 @@ class SolverConfig:
             v = getattr(self, f.name)
             if f.type == "float" and (isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0):
                 bad(f.name, f"expected a number >= 0, got {v!r}")
-        for key in ("component_seeds", "support_plane_pieces", "mask_support_pieces", "plane_weight", "gradient_band"):
+        for key in ("component_seeds", "support_plane_pieces", "mask_support_pieces", "plane_weight", "gradient_band",
+                    "latent_memory_last"):
             if not isinstance(getattr(self, key), bool):
                 bad(key, f"expected true or false, got {getattr(self, key)!r}")
         for key in ("init_radius", "error_radius", "anchor_plane_distance", "support_plane_distance"):
@@ -377,6 +389,10 @@ class SolverConfig:
             bad("mstep_guard", f"expected a share in [0, 1] (0: off), got {self.mstep_guard!r}")
         if not self.latent_memory <= 1:
             bad("latent_memory", f"expected a share in [0, 1] (0: off), got {self.latent_memory!r}")
+        if isinstance(self.latent_memory_start, bool) or not isinstance(self.latent_memory_start, int) \
+                or self.latent_memory_start < -1:
+            bad("latent_memory_start", f"expected a step >= 0, or -1 for schedule_end_step, got "
+                                       f"{self.latent_memory_start!r}")
         if not self.component_link > 0:
             bad("component_link", f"expected a number of point spacings > 0, got {self.component_link!r}")
         if isinstance(self.coarse_fraction, bool) or not isinstance(self.coarse_fraction, (int, float)) \

@@ -180,19 +180,26 @@ def _estimate(scene, prior, pool, samples, cfg, step, unavailable, timer, last_s
         # Inlier counts of two steps compare only once the E-step's thresholds have stopped moving
         # (and the E-step sees every point): before that, the looser early bands favour a latent
         # too large for its object.
-        if (memory is not None and cfg.latent_memory > 0 and step >= max(cfg.schedule_end_step, cfg.coarse_steps)
-                and len(out)):
+        if (memory is not None and cfg.latent_memory > 0 and step >= _memory_start(cfg) and len(out)
+                and (cfg.latent_memory_last or step < last_step)):
             out = memory.hold(scene, prior, out, cfg, step, unavailable, last_step, weightless, stats)
     stats["estep_s"] = time.perf_counter() - start
     return out
 
 
+def _memory_start(cfg) -> int:
+    """The first step whose inliers `_LatentMemory` counts (``SolverConfig.latent_memory_start``)."""
+    start = cfg.schedule_end_step if cfg.latent_memory_start < 0 else cfg.latent_memory_start
+    return max(start, cfg.coarse_steps)
+
+
 class _LatentMemory:
     """``SolverConfig.latent_memory``: every proposal's best latent of the current phase.
 
-    Only steps from ``schedule_end_step`` (and past ``coarse_steps``) on count. A proposal seen
-    for the first time in a phase only records its state; later, one whose inliers fell under
-    ``latent_memory`` times its best count is evaluated again on its best latent and keeps
+    Only steps from ``latent_memory_start`` (default ``schedule_end_step``, and past
+    ``coarse_steps``) on count, and the last step only with ``latent_memory_last``. A proposal
+    seen for the first time in a phase only records its state; later, one whose inliers fell
+    under ``latent_memory`` times its best count is evaluated again on its best latent and keeps
     whichever explains more. `forget` starts a new phase: a rejection stage has checked the
     current latents, and a phase-2 proposal goes back no further than what passed.
     """
