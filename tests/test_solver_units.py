@@ -650,12 +650,16 @@ def test_latent_memory_sends_a_shrinking_proposal_back_to_its_best_latent(tmp_pa
         assert on.stationarity[k] == off.stationarity[k] and on.latent.scale[k] == off.latent.scale[k]
     assert stats[0.8]["memory_kept"] == 2 and "memory_kept" not in stats[0.0]
     assert stats[0.8]["queries"] == stats[0.0]["queries"] + on.support.counts[1] + on.support.counts[3]
-    # with latent_memory_last off, never at the last step: its E-step makes the output
-    profile, mem = [], _LatentMemory()
-    mem.best = dict(memory.best)
-    last = _estimate(scene, prior, first, samples, dataclasses.replace(cfg, latent_memory_last=False), start + 1,
-                     None, _Timer(), start + 1, profile=profile, memory=mem)
-    assert "memory_kept" not in profile[0] and last.latent.scale[1] == off.latent.scale[1]
+    # at the last step it holds too, unless latent_memory_last is off: that step makes the output
+    for at_last in (True, False):
+        profile, mem = [], _LatentMemory()
+        mem.best = dict(memory.best)
+        last = _estimate(scene, prior, first, samples, dataclasses.replace(cfg, latent_memory_last=at_last),
+                         start + 1, None, _Timer(), start + 1, profile=profile, memory=mem)
+        if at_last:
+            assert profile[0]["memory_kept"] == 2 and last.latent.scale[1] == first.latent.scale[1]
+        else:
+            assert "memory_kept" not in profile[0] and last.latent.scale[1] == off.latent.scale[1]
     # a new phase starts without a memory: the first step only records
     memory.forget()
     again = _estimate(scene, prior, first, samples, cfg, 15, None, _Timer(), 19, memory=memory)
