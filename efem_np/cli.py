@@ -660,6 +660,10 @@ def _add_explain(subparsers) -> None:
                    help="override one solver setting (YAML value); repeatable")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default: 0)")
     p.add_argument("--json", metavar="OUT.json", help="also write every object's fate to this file")
+    p.add_argument("--out-dir", metavar="DIR",
+                   help="also write each scene's segmentation to DIR, named as `segment` names it "
+                        "(scene_000.result.npz, replacing one of that name), so that `efem-np eval --pred DIR` scores "
+                        "the same solve")
     p.set_defaults(func=_cmd_explain)
 
 
@@ -675,9 +679,13 @@ def _cmd_explain(args) -> int:
     if args.seed < 0:
         raise ValueError(f"--seed must be >= 0; got {args.seed}")
     preset = _preset_from_args(args)
+    out_dir = _result_folder(args.out_dir, scenes) if args.out_dir else None
     everything, rows = [], []
     for scene in scenes:
-        _, fates = explain(scene, priors=tuple(args.prior or (DEFAULT_FAMILY,)), preset=preset, seed=args.seed)
+        seg, fates = explain(scene, priors=tuple(args.prior or (DEFAULT_FAMILY,)), preset=preset, seed=args.seed)
+        if out_dir is not None:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            seg.save(out_dir / default_result_path(scene).name)
         print(format_fates(fates, str(scene)) + "\n")
         everything += fates
         rows.append({"scene": str(scene), "objects": [asdict(f) for f in fates]})
@@ -694,6 +702,21 @@ def _cmd_explain(args) -> int:
             json.dump(json_safe({"scenes": rows, "summary": total}), fh, indent=1)
     print(json.dumps(json_safe(total), sort_keys=True))
     return 0
+
+
+def _result_folder(folder, scenes):
+    """`folder` as a Path, checked before any solve: a folder (or nothing yet), where no two of
+    `scenes` would write the same result file."""
+    from pathlib import Path
+
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"--out-dir {folder} is a file; give the folder for the result files")
+    names = [default_result_path(s).name for s in scenes]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"--out-dir: scenes of the same name would write one result file twice ({', '.join(twice)})")
+    return folder
 
 
 def _add_baseline(subparsers) -> None:

@@ -105,6 +105,31 @@ def test_explain_command_writes_the_fates(prior, tmp_path, capsys, monkeypatch):
     assert main(["explain", str(tmp_path / "missing.npz")]) == 2
 
 
+def test_explain_command_writes_results_that_eval_scores(prior, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr("efem_np.segmentation.load_priors", lambda priors: ([prior], ["sphere"]))
+    pts, nrm, inst = sphere_scene(THREE_SPHERES)
+    scenes = tmp_path / "scenes"
+    scenes.mkdir()
+    np.savez(scenes / "scene_000.npz", points=pts, normals=nrm, instance=inst,
+             semantic=(inst >= 0).astype(np.int32), category=np.array("sphere"))
+    results = tmp_path / "results"
+    assert main(["explain", str(scenes / "scene_000.npz"), "--set", "init_count=[60]",
+                 "--out-dir", str(results)]) == 0
+    capsys.readouterr()
+    saved = np.load(results / "scene_000.result.npz")
+    assert saved["masks"].shape[1] == len(pts) and len(saved["scores"]) >= 3
+    assert main(["eval", "--gt", str(scenes), "--pred", str(results), "--class-agnostic"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["mean"]["ap50"] == 1.0
+    # checked before any solve: a file where the folder should be, and two scenes of one name
+    other = tmp_path / "other"
+    other.mkdir()
+    np.savez(other / "scene_000.npz", points=pts, normals=nrm, instance=inst)
+    assert main(["explain", str(scenes / "scene_000.npz"), "--out-dir", str(results / "scene_000.result.npz")]) == 2
+    assert main(["explain", str(scenes / "scene_000.npz"), str(other / "scene_000.npz"),
+                 "--out-dir", str(tmp_path / "twice")]) == 2
+    assert "scene_000.result.npz" in capsys.readouterr().err and not (tmp_path / "twice").exists()
+
+
 def _mask_quality():
     import importlib.util
     import pathlib
