@@ -18,7 +18,8 @@ Each object then gets the first of these fates that applies:
 ``drifted``
     Its last proposals stayed alive but moved off it (onto another object or the background).
 ``rejected``
-    Its last proposals failed a rejection check (the check and the measured value are given).
+    Its last proposals failed a rejection check (the check and the measured value are given), or
+    its instance's mask, once completed, lay on one plane (``planar_share_th``).
 ``merged``
     Its instance was dropped as a second fit of a more confident instance's surface.
 
@@ -143,7 +144,9 @@ class FateRecorder:
             self._label(scene)
         if event == "accept":
             self.accepted_ids += [int(a["id"]) for a in accepted]
-            self.stages.append(_Stage(event, step, {int(a["id"]): -3 for a in accepted}, episode=episode))
+            merged = {int(m): "merged" for a in accepted for m in a.get("merged", ())}
+            self.stages.append(_Stage(event, step, {int(a["id"]): -3 for a in accepted}, failed=merged,
+                                      episode=episode))
             return
         on, inliers, failed = {}, {}, {}
         for pool in pools:
@@ -195,8 +198,10 @@ def _fate_of(g: int, rec: FateRecorder, min_size: int, p1_steps: int) -> tuple[s
     step = here.step
     phase = "died in phase 1" if step is not None and step < p1_steps else "removed in phase 2"
     if nxt.event == "accept":
-        if gone:
+        if gone and all(nxt.failed.get(pid) == "merged" for pid in gone):
             return "merged", "its instance's surface lay on a more confident instance's", step, started, episode
+        if gone:   # the one other way out between the last rejection and acceptance (`drop_planar_masks`)
+            return "rejected", "its completed mask lay on one plane", step, started, episode
         return "accepted", "", step, started, episode
     if here.event == "checks" or nxt.event == "reject":
         fails = sorted({here.failed.get(pid, "") for pid in gone} - {""})

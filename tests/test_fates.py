@@ -30,7 +30,7 @@ def test_each_fate_from_a_hand_written_history():
         ("removal", 2, {5: 4, 6: 5}),
         ("checks", 2, {5: 4, 6: 5}, {}, {5: "", 6: ""}),
         ("reject", 2, {5: 4, 6: 5}),
-        ("accept", None, {5: -3}),
+        ("accept", None, {5: -3}, {}, {6: "merged"}),
     ])
     fate = {g: _fate_of(g, rec, 300, 2) for g in range(6)}
     assert fate[0][:3] == ("rejected", "radial 0.092 m > 0.080", 1)
@@ -39,6 +39,21 @@ def test_each_fate_from_a_hand_written_history():
     assert fate[3][0] == "never started" and fate[3][3] == 0
     assert fate[4][0] == "accepted" and fate[4][3] == 1
     assert fate[5][0] == "merged"
+
+
+def test_an_instance_gone_at_acceptance_was_merged_or_left_on_one_plane():
+    # proposals 3 and 4 pass the last checks; at acceptance 3 is gone into 5's mask (the accept
+    # event names it in that instance's ``merged``), 4 is gone with no such record: the planar drop
+    rec = FateRecorder(np.zeros((1, 3)), np.zeros(1, np.int64))
+    rec.labels = np.array([0, 1, 2])
+    stages = [("init", None, {3: 0, 4: 1, 5: 2}), ("estep", 0, {3: 0, 4: 1, 5: 2}, {3: 900, 4: 900, 5: 900}),
+              ("removal", 0, {3: 0, 4: 1, 5: 2}), ("checks", 0, {3: 0, 4: 1, 5: 2}, {}, {3: "", 4: "", 5: ""}),
+              ("reject", 0, {3: 0, 4: 1, 5: 2})]
+    rec.stages = [_Stage(*s) for s in stages]
+    rec("accept", scene=None, episode=0, step=None, accepted=[{"id": 5, "merged": [3]}])
+    assert _fate_of(0, rec, 300, 1)[:2] == ("merged", "its instance's surface lay on a more confident instance's")
+    assert _fate_of(1, rec, 300, 1)[:2] == ("rejected", "its completed mask lay on one plane")
+    assert _fate_of(2, rec, 300, 1)[0] == "accepted" and rec.accepted_ids == [5]
 
 
 def test_a_later_episode_gives_the_fate_and_says_which_episode():

@@ -298,7 +298,8 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
         ``"checks"`` (a rejection stage's pools before it drops the failures: ``extra["failed"]``
         says which check each proposal failed), ``"reject"`` (after a rejection stage) and
         ``"accept"`` (``accepted``: the episode's instances as dicts, with the proposal ``id`` each
-        came from, instead of `pools`). `pools` is a list with one `Pool` per prior, in scene
+        came from and, where others' masks joined it as second fits of its surface, their ids in
+        ``merged``, instead of `pools`). `pools` is a list with one `Pool` per prior, in scene
         indices (this solve's point order). The callback must only read: it sees the solver's live state, and a random draw or
         a change would alter the result.
 
@@ -519,6 +520,7 @@ def _merge_one_surface(candidates: list, joint: SolverConfig) -> list:
     for i in np.flatnonzero(~keep):
         target = candidates[into[i]]
         target["mask"] = np.union1d(target["mask"], candidates[i]["mask"])
+        target.setdefault("merged", []).append(candidates[i]["id"])
     return [c for c, k in zip(candidates, keep) if k]
 
 
