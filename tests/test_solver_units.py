@@ -483,14 +483,15 @@ def test_a_duplicate_gives_its_mask_to_the_instance_it_lies_on():
 
     from efem_np.solver.solve import _merge_one_surface
 
-    def cand(z, score, mask):
+    def cand(z, score, mask, id=0):
         mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.05).apply_translation([0, 0, z])
-        return dict(mesh=mesh, scale=0.1, score=score, mask=np.asarray(mask))
+        return dict(id=id, mesh=mesh, scale=0.1, score=score, mask=np.asarray(mask))
 
-    upper, lower, other = cand(0.056, 0.7, [5, 6, 7, 8]), cand(0.05, 0.5, [1, 2, 5, 6]), cand(0.3, 0.6, [20, 21])
+    upper, lower, other = cand(0.056, 0.7, [5, 6, 7, 8], 3), cand(0.05, 0.5, [1, 2, 5, 6], 4), cand(0.3, 0.6, [20, 21], 5)
     out = _merge_one_surface([upper, lower, other], SolverConfig())
     assert [c["score"] for c in out] == [0.7, 0.6]
     assert out[0]["mask"].tolist() == [1, 2, 5, 6, 7, 8] and out[1]["mask"].tolist() == [20, 21]
+    assert out[0]["merged"] == [4] and "merged" not in out[1]      # what the fate report reads
     # sharing fewer of its points than surface_overlap_points (0.3): two objects, both kept
     upper, lower = cand(0.056, 0.7, [5, 6, 7, 8]), cand(0.05, 0.5, [1, 2, 3, 5])
     assert len(_merge_one_surface([upper, lower, other], SolverConfig())) == 3
