@@ -294,6 +294,30 @@ def test_coarse_e_step_sees_only_the_subset_and_scales_inlier_counts(prior, scen
         load_preset("mug", {"coarse_fraction": 0.0})
 
 
+def test_a_proposal_with_its_own_radius_gets_that_neighbourhood(prior, scene):
+    import dataclasses
+
+    from efem_np.solver.estep import e_step
+    from efem_np.solver.mstep import encode_pool, sample_independent
+    from efem_np.solver.proposals import Scene, init_pool
+
+    pts, nrm, _ = scene
+    sc = Scene(pts, nrm)
+    cfg = load_preset("mug", {**FAST, "error_radius": 0.06})
+    rng = np.random.default_rng(0)
+    pool = init_pool(sc, np.ones(len(sc), bool), 3, cfg.init_radius, "sphere", rng, 0, 0)
+    samples = sample_independent(pool, prior.n_points, cfg.background_omega, rng)
+    latent = encode_pool(prior, sc.points, samples)
+    out = {}
+    for name, radius in (("config", pool.radius), ("wide", np.array([0.0, 0.15, 0.0]))):
+        nbr = e_step(sc, prior, dataclasses.replace(pool, radius=radius), latent, samples, cfg, step=1).support
+        out[name] = [np.linalg.norm(sc.points[nbr.row(k)] - latent.center[k], axis=1) for k in range(3)]
+    assert all(d.max() < 0.06 for d in out["config"])
+    assert 0.06 < out["wide"][1].max() < 0.15 and out["wide"][0].max() < 0.06
+    for k in (0, 2):    # the other proposals' neighbourhoods are as they were
+        assert np.array_equal(np.sort(out["wide"][k]), np.sort(out["config"][k]))
+
+
 def test_coarser_rejection_meshes_still_give_full_resolution_output_meshes(prior, scene, seg):
     pts, nrm, inst = scene
     fast = efem_np.segment(pts, nrm, priors=(prior,), preset={**FAST, "reject_mesh_resolution": 64}, seed=0)

@@ -53,14 +53,14 @@ def test_components_off_the_support_plane_become_seed_crops():
     above = scene.points[:, 2] > cfg.support_plane_distance
     assert support.on_plane[labels == -1].all() and not support.on_plane[(labels >= 0) & above].any()
     available = np.ones(len(scene), bool)
-    crops = component_crops(scene, support, available, cfg)
-    assert sorted({int(labels[c][0]) for c in crops}) == [0, 1]
+    crops, radii = component_crops(scene, support, available, cfg)
+    assert sorted({int(labels[c][0]) for c in crops}) == [0, 1] and radii == [0.0, 0.0]
     for c in crops:
         assert len(np.unique(labels[c])) == 1
         assert len(c) == np.count_nonzero((labels == labels[c][0]) & ~support.on_plane)
     # an unavailable object is no crop, and a crop keeps only available points
     available[labels == 0] = False
-    assert [int(labels[c][0]) for c in component_crops(scene, support, available, cfg)] == [1]
+    assert [int(labels[c][0]) for c in component_crops(scene, support, available, cfg)[0]] == [1]
     # the crops follow the random ones in the pool, with the next ids, and draw no random number
     rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
     plain = init_pool(scene, np.ones(len(scene), bool), 10, 0.05, "sphere", rng_a, 0, 7)
@@ -70,6 +70,31 @@ def test_components_off_the_support_plane_become_seed_crops():
         assert np.array_equal(plain.support.row(k), seeded.support.row(k))
     for j, c in enumerate(crops):
         assert np.array_equal(seeded.support.row(10 + j), np.sort(c))
+    assert not seeded.radius.any()                      # every proposal has the config's neighbourhood
+
+
+def test_a_wide_component_gets_a_seed_with_a_neighbourhood_that_holds_it():
+    rng = np.random.default_rng(0)
+    a = cylinder_wall((-0.15, 0, 0), 0.04, 0.1)
+    wide = cylinder_wall((0.1, -0.2, 0), 0.09, 0.05)        # reaches about 9 cm from its centroid
+    scene, labels = scene_of(table(rng), a, wide)
+    cfg = SolverConfig(error_radius=0.08, component_seeds=True, min_proposal_size=300, seed_reach=0.12)
+    support = scene_support(scene, cfg)
+    crops, radii = component_crops(scene, support, np.ones(len(scene), bool), cfg)
+    assert [int(labels[c][0]) for c in crops] == [0, 1] and radii == [0.0, 0.12]
+    assert len(component_crops(scene, support, np.ones(len(scene), bool), cfg.replace(seed_reach=0.0))[0]) == 1
+    pool = init_pool(scene, np.ones(len(scene), bool), 2, 0.05, "sphere", np.random.default_rng(1), 0, 0,
+                     crops=crops, crop_radii=radii)
+    assert pool.radius.tolist() == [0.0, 0.0, 0.0, 0.12] and pool.take([3, 0]).radius.tolist() == [0.12, 0.0]
+    # adoption allows the same reach: the wide wall, half held, is adopted only with seed_reach
+    half = crops[1][scene.points[crops[1], 0] > 0.1]
+    for reach, adopted in ((0.12, True), (0.0, False)):
+        cands = [dict(mask=half, score=1.0, prior_index=0)]
+        adopt_components(scene, support, cands, [cfg.replace(adopt_component_share=0.4, seed_reach=reach)],
+                         np.zeros(len(scene), bool))
+        assert (len(cands[0]["mask"]) == len(crops[1])) == adopted
+    with pytest.raises(ValueError, match="`seed_reach`: expected 0 \\(off\\) or a length >= error_radius"):
+        SolverConfig(error_radius=0.08, seed_reach=0.05)
 
 
 def test_support_normal_angle_keeps_an_objects_base_off_the_table():

@@ -177,6 +177,14 @@ class SolverConfig:
         centroid under `error_radius`). An object standing apart is then one component, and one
         proposal starts with all of it in view. It draws no random number, so the random crops
         are the same with and without it.
+    seed_reach : float
+        Not in the authors' method (0: off; else at least `error_radius`), m: with
+        `component_seeds`, a component that reaches farther than `error_radius` from its centroid
+        but not farther than this also gets a seed, and that proposal's E-step neighbourhood has
+        this radius for as long as it lives; every other proposal keeps `error_radius`. The size
+        test of `adopt_component_share` allows the same reach. A large object standing apart (an
+        armchair) is otherwise cut off by the neighbourhood and gets no seed, while a radius this
+        large for every proposal lets fits in piles take in their neighbours.
     mask_completion : float
         Not in the authors' method (0: off): every output mask grows over the points connected to
         it (`component_link`) that lie within this distance (canonical units) of its instance's
@@ -318,6 +326,7 @@ class SolverConfig:
     planar_share_th: float = 1.0
     component_link: float = 2.5
     component_seeds: bool = False
+    seed_reach: float = 0.0
     support_plane_pieces: bool = False
     mask_support_pieces: bool = False
     mask_completion: float = 0.0
@@ -380,6 +389,9 @@ class SolverConfig:
         for key in ("init_radius", "error_radius", "anchor_plane_distance", "support_plane_distance"):
             if not getattr(self, key) > 0:
                 bad(key, f"expected a length > 0 (m), got {getattr(self, key)!r}")
+        if self.seed_reach and not self.seed_reach >= self.error_radius:
+            bad("seed_reach", f"expected 0 (off) or a length >= error_radius ({self.error_radius!r} m), got "
+                              f"{self.seed_reach!r}")
         if not 0 < self.support_normal_angle <= 90:
             bad("support_normal_angle", f"expected degrees in (0, 90], got {self.support_normal_angle!r}")
         for key in ("support_share_th", "planar_share_th", "adopt_component_share"):
@@ -436,6 +448,7 @@ class SolverConfig:
         if not f > 0:
             raise ValueError(f"The parameter `factor` must be > 0; got {factor!r}")
         return dataclasses.replace(self, init_radius=self.init_radius * f, error_radius=self.error_radius * f,
+                                   seed_reach=self.seed_reach * f,
                                    anchor_plane_distance=self.anchor_plane_distance * f,
                                    support_plane_distance=self.support_plane_distance * f,
                                    scale_radial=tuple(v * f for v in self.scale_radial),

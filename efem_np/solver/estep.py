@@ -5,6 +5,7 @@ For proposal k with latent Θ_k (docs/method.md §3.7):
 - neighbourhood: the available scene points within ``error_radius`` of the centre t_k (a ball,
   or a vertical cylinder for ``init_crop='cylinder'``), found by one batched Open3D radius search;
   with ``neighbourhood_scale`` (not the authors'), within that many times the proposal's scale;
+  a component seed of a wider object has ``seed_reach`` instead (`Pool.radius`, not the authors');
 - sdf = Ψ(p; Θ_k) (canonical units) and n_pred = ∇sdf/‖∇sdf‖, evaluated for all proposals in one
   packed decoder call (queries of every proposal share the large matmuls);
 - deg = angle between the scene normal and n_pred, in degrees (opposite normals give 180°);
@@ -193,10 +194,14 @@ def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: So
     if coarse:
         outside = scene.outside_subset(cfg.coarse_fraction)
         exclude = outside if unavailable is None else (outside | unavailable)
-    radii = None
+    search, radii = cfg.error_radius, None
+    if pool.radius is not None and np.any(pool.radius > cfg.error_radius):   # seeds with a wider reach
+        radii = np.maximum(cfg.error_radius, pool.radius)
+        search = float(radii.max())
     if cfg.neighbourhood_scale > 0:
-        radii = np.minimum(cfg.error_radius, cfg.neighbourhood_scale * np.asarray(latent.scale, np.float64))
-    nbr = scene.radius_search(np.asarray(latent.center), cfg.error_radius,
+        radii = np.minimum(search if radii is None else radii,
+                           cfg.neighbourhood_scale * np.asarray(latent.scale, np.float64))
+    nbr = scene.radius_search(np.asarray(latent.center), search,
                               cylinder=cfg.init_crop == "cylinder", exclude=exclude, radii=radii)
     x = scene.points[nbr.index]
     limit = gradient_band(cfg, step, last_step)

@@ -188,7 +188,7 @@ class Scene:
 # Pool fields with one value per support entry, and with one value per proposal: what `take` and
 # `concatenate` carry along (the latent and `extra` have their own rules).
 _PER_ENTRY = ("weight", "sdf", "deg")
-_PER_ROW = ("ids", "samples", "stationarity", "inliers")
+_PER_ROW = ("ids", "samples", "stationarity", "inliers", "radius")
 
 
 @dataclass
@@ -216,6 +216,9 @@ class Pool:
         Stationarity score of the latest step.
     inliers : (K,) int64
         Inlier count of the latest step.
+    radius : (K,) float64 or None
+        Each proposal's E-step neighbourhood radius where it differs from the config's
+        ``error_radius`` (0: that radius; None: all of them); see ``seed_reach``.
     extra : dict of per-proposal arrays or lists
         Results of the rejection stage (pose, coverage, meshes).
     """
@@ -230,6 +233,7 @@ class Pool:
     deg: np.ndarray | None = None
     stationarity: np.ndarray | None = None
     inliers: np.ndarray | None = None
+    radius: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
@@ -264,7 +268,8 @@ class Pool:
 
 
 def init_pool(scene: Scene, available: np.ndarray, count: int, radius: float, crop: str, rng,
-              prior_index: int, first_id: int, anchors_from: np.ndarray | None = None, crops=()) -> Pool:
+              prior_index: int, first_id: int, anchors_from: np.ndarray | None = None, crops=(),
+              crop_radii=None) -> Pool:
     """`count` initial proposals (docs/method.md §3.4).
 
     Parameters
@@ -285,6 +290,8 @@ def init_pool(scene: Scene, available: np.ndarray, count: int, radius: float, cr
     crops : sequence of (M_j,) int arrays
         Further proposals after the `count` random ones, each with W0 = 1 on exactly these
         (available) scene points (``component_seeds``).
+    crop_radii : sequence of float, optional
+        The E-step neighbourhood radius of each crop's proposal (0: the config's; `Pool.radius`).
     """
     candidates = np.flatnonzero(available)
     if anchors_from is not None and np.any(available & anchors_from):
@@ -293,10 +300,14 @@ def init_pool(scene: Scene, available: np.ndarray, count: int, radius: float, cr
         count = 0
     anchors = candidates[rng.integers(0, len(candidates), count)] if count else np.zeros(0, np.int64)
     support = scene.radius_search(scene.points[anchors], radius, cylinder=crop == "cylinder", exclude=~available)
+    neighbourhood = np.zeros(count + len(crops))
+    if crop_radii is not None:
+        neighbourhood[count:] = crop_radii
     if len(crops):
         owner = np.concatenate([support.owner()] + [np.full(len(c), count + j, np.int64) for j, c in enumerate(crops)])
         index = np.concatenate([support.index] + [np.asarray(c, np.int64) for c in crops])
         count += len(crops)
         support, _ = Ragged.from_rows(owner, index, count)
     return Pool(prior_index=prior_index, ids=np.arange(first_id, first_id + count, dtype=np.int64),
-                support=support, weight=np.ones(len(support.index), dtype=np.float64))
+                support=support, weight=np.ones(len(support.index), dtype=np.float64),
+                radius=neighbourhood)

@@ -111,18 +111,34 @@ def scene_support(scene: Scene, cfg: SolverConfig) -> SceneSupport:
     return SceneSupport(on_plane, component, float(link), small_piece)
 
 
-def component_crops(scene: Scene, support: SceneSupport, available: np.ndarray, cfg: SolverConfig) -> list:
-    """The available points of every component that may be one object, one index array each, by
-    component id: at least ``min_proposal_size`` of them, all closer than ``error_radius`` to their
-    centroid (beyond it the E-step would not see them)."""
-    return [members for members in _members(np.where(available, support.component, -1)).values()
-            if len(members) >= cfg.min_proposal_size and _fits_neighbourhood(scene.points[members], cfg.error_radius)]
+def component_crops(scene: Scene, support: SceneSupport, available: np.ndarray, cfg: SolverConfig) -> tuple:
+    """(crops, radii): the available points of every component that may be one object, one index
+    array each, by component id, and the E-step neighbourhood radius of each one's proposal.
+
+    A component may be one object with at least ``min_proposal_size`` points, all closer than
+    ``error_radius`` to their centroid (beyond it the E-step would not see them; radius 0, the
+    config's own), or with ``seed_reach``, closer than that (radius ``seed_reach``).
+    """
+    crops, radii = [], []
+    for members in _members(np.where(available, support.component, -1)).values():
+        if len(members) < cfg.min_proposal_size:
+            continue
+        reach = _reach(scene.points[members])
+        if reach < cfg.error_radius or reach < cfg.seed_reach:
+            crops.append(members)
+            radii.append(0.0 if reach < cfg.error_radius else cfg.seed_reach)
+    return crops, radii
+
+
+def _reach(points: np.ndarray) -> float:
+    """The largest distance of `points` from their centroid."""
+    pts = np.asarray(points, np.float64)
+    return float(np.sqrt(((pts - pts.mean(axis=0)) ** 2).sum(axis=1)).max())
 
 
 def _fits_neighbourhood(points: np.ndarray, radius: float) -> bool:
     """Whether every point lies closer than `radius` to their centroid: a component that may be one object."""
-    pts = np.asarray(points, np.float64)
-    return bool(np.sqrt(((pts - pts.mean(axis=0)) ** 2).sum(axis=1)).max() < radius)
+    return _reach(points) < radius
 
 
 def complete_masks(scene: Scene, support: SceneSupport, candidates: list, configs, blocked: np.ndarray) -> None:
@@ -178,8 +194,8 @@ def adopt_components(scene: Scene, support: SceneSupport, candidates: list, conf
 
     A component is adopted by candidate j when more than its prior's ``adopt_component_share`` of
     the component's points are in j's mask, none is in another candidate's mask or in `blocked`
-    (earlier episodes' instances), and it fits in the E-step neighbourhood (``error_radius``) of
-    its centroid. `candidates`, `configs` and `blocked` are as for `complete_masks`.
+    (earlier episodes' instances), and it fits in the E-step neighbourhood (``error_radius``, or
+    ``seed_reach`` where larger) of its centroid. `candidates`, `configs` and `blocked` are as for `complete_masks`.
     """
     shares = [configs[c["prior_index"]].adopt_component_share for c in candidates]
     if not candidates or min(shares) >= 1:
@@ -194,7 +210,7 @@ def adopt_components(scene: Scene, support: SceneSupport, candidates: list, conf
         c = candidates[j]
         if shares[j] >= 1 or not len(c["mask"]):
             continue
-        radius = configs[c["prior_index"]].error_radius
+        radius = max(configs[c["prior_index"]].error_radius, configs[c["prior_index"]].seed_reach)
         touched = np.unique(support.component[c["mask"]])
         for cid in touched[touched >= 0]:
             members = members_of[int(cid)]
