@@ -436,6 +436,9 @@ def test_every_shipped_preset_loads_and_mirrors_the_authors():
     scannet = load_preset("chair_scannet")
     assert scannet.init_crop == "cylinder" and scannet.episodes == 3 and scannet.orientation_range == (0, 35)
     assert load_preset("chair").retrieval_k == (23, 1, 1) and load_preset("chair").n_store == 30000
+    # not the authors': their 0.65 m neighbourhood for every proposal, and a wider one for a chair standing apart
+    assert load_preset("chair").error_radius == 0.65 and load_preset("chair").seed_reach == 0.85
+    assert all(load_preset(name).seed_reach == 0 for name in preset_names() if name != "chair")
     # our addition, the same in every preset
     assert {(c.surface_overlap_th, c.surface_overlap_tol, c.surface_overlap_points)
             for c in map(load_preset, preset_names())} == {(0.5, 0.1, 0.3)}
@@ -695,12 +698,12 @@ def test_thin_walls_that_touch_are_two_objects_because_each_sees_its_own_points(
 
 def test_chair_room_is_the_chair_preset_with_anchors_off_the_planes():
     # ... as the chair preset was before its component seeds, mask completion, plane normal test,
-    # support-piece masks, latent memory and second episode, which were not measured together
-    # with the anchors
+    # support-piece masks, latent memory, wide seeds and second episode, which were not measured
+    # together with the anchors
     room, chair = load_preset("chair_room").to_dict(), load_preset("chair").to_dict()
     changed = {k for k in room if room[k] != chair[k]}
     later = {"component_seeds", "mask_completion", "adopt_component_share", "support_normal_angle",
-             "mask_support_pieces", "latent_memory"}
+             "mask_support_pieces", "latent_memory", "seed_reach"}
     rounds = {"episodes", "init_count"}
     assert changed == {"anchor_planes", "description"} | later | rounds and room["anchor_planes"] == 6
     default = SolverConfig().to_dict()

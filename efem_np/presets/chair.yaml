@@ -43,6 +43,8 @@ mesh_resolution: 128
 mesh_coarse: 32
 gradient_band: true           # speed, same result: SDF gradients only where |sdf| is near enough for an angle to count
 component_seeds: true        # not the authors': one extra proposal per object standing apart (solver/support.py)
+seed_reach: 0.85             # (m) not the authors': ... also one reaching past error_radius, with a neighbourhood this wide
+                             #   (a real chair 1 m tall reaches 0.8 m from its centroid)
 support_normal_angle: 60     # a support plane's points face along its normal: chair feet are not the floor
 mask_completion: 0.3         # not the authors': masks grow over attached points this near the reconstruction
 adopt_component_share: 0.5   # not the authors': a mask holding most of a component no other instance touches takes all of it
