@@ -13,7 +13,9 @@ same two facts about a scene, computed once:
 **Component seeds** add one initial proposal per component that could be one object (enough
 points, and small enough to sit inside the E-step neighbourhood of its centroid), its crop the
 whole component. A random crop of ``init_radius`` sees part of an object wider than the crop; a
-prior fitted to that part can shrink to nothing before EM grows it.
+prior fitted to that part can shrink to nothing before EM grows it. With ``seed_reach``, a
+component up to that far from its centroid gets a seed too, whose E-step neighbourhood (only
+its own) is widened to hold it.
 
 **Mask completion** grows each output mask, most confident instance first, over the points that
 are connected to it and lie within ``mask_completion`` (canonical units, times the instance's
