@@ -126,7 +126,7 @@ def component_crops(scene: Scene, support: SceneSupport, available: np.ndarray, 
         if len(members) < cfg.min_proposal_size:
             continue
         reach = _reach(scene.points[members])
-        if reach < cfg.error_radius or reach < cfg.seed_reach:
+        if reach < _object_reach(cfg):
             crops.append(members)
             radii.append(0.0 if reach < cfg.error_radius else cfg.seed_reach)
     return crops, radii
@@ -138,9 +138,10 @@ def _reach(points: np.ndarray) -> float:
     return float(np.sqrt(((pts - pts.mean(axis=0)) ** 2).sum(axis=1)).max())
 
 
-def _fits_neighbourhood(points: np.ndarray, radius: float) -> bool:
-    """Whether every point lies closer than `radius` to their centroid: a component that may be one object."""
-    return _reach(points) < radius
+def _object_reach(cfg: SolverConfig) -> float:
+    """How far from its centroid a component may reach and still be one object: as far as the
+    E-step sees (``error_radius``), or ``seed_reach`` where larger."""
+    return max(cfg.error_radius, cfg.seed_reach)
 
 
 def complete_masks(scene: Scene, support: SceneSupport, candidates: list, configs, blocked: np.ndarray) -> None:
@@ -212,14 +213,14 @@ def adopt_components(scene: Scene, support: SceneSupport, candidates: list, conf
         c = candidates[j]
         if shares[j] >= 1 or not len(c["mask"]):
             continue
-        radius = max(configs[c["prior_index"]].error_radius, configs[c["prior_index"]].seed_reach)
+        radius = _object_reach(configs[c["prior_index"]])
         touched = np.unique(support.component[c["mask"]])
         for cid in touched[touched >= 0]:
             members = members_of[int(cid)]
             h = holder[members]
             if np.any((h != -1) & (h != j)) or not np.count_nonzero(h == j) > shares[j] * len(members):
                 continue
-            if not _fits_neighbourhood(scene.points[members], radius):
+            if not _reach(scene.points[members]) < radius:
                 continue
             new = members[h == -1]
             c["mask"] = np.union1d(c["mask"], new)
