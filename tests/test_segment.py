@@ -316,6 +316,19 @@ def test_a_proposal_with_its_own_radius_gets_that_neighbourhood(prior, scene):
     assert 0.06 < out["wide"][1].max() < 0.15 and out["wide"][0].max() < 0.06
     for k in (0, 2):    # the other proposals' neighbourhoods are as they were
         assert np.array_equal(np.sort(out["wide"][k]), np.sort(out["config"][k]))
+    # limited to its region, the wide row keeps beyond error_radius only that region's points
+    labels = (sc.points[:, 0] > latent.center[1, 0]).astype(np.int64)
+    limited = dataclasses.replace(pool, radius=np.array([0.0, 0.15, 0.0]), region=np.array([-1, 1, -1]),
+                                  region_labels=labels)
+    nbr = e_step(sc, prior, limited, latent, samples, cfg, step=1).support
+    wide = e_step(sc, prior, dataclasses.replace(pool, radius=np.array([0.0, 0.15, 0.0])), latent, samples, cfg,
+                  step=1).support
+    far = np.linalg.norm(sc.points[wide.row(1)] - latent.center[1], axis=1) >= 0.06
+    assert (labels[wide.row(1)[far]] == 0).any() and (labels[wide.row(1)[far]] == 1).any()   # the test bites
+    assert np.array_equal(nbr.row(1), np.sort(np.concatenate([wide.row(1)[~far],
+                                                             wide.row(1)[far][labels[wide.row(1)[far]] == 1]])))
+    for k in (0, 2):
+        assert np.array_equal(nbr.row(k), wide.row(k))
 
 
 def test_coarser_rejection_meshes_still_give_full_resolution_output_meshes(prior, scene, seg):

@@ -86,6 +86,11 @@ def test_a_wide_component_gets_a_seed_with_a_neighbourhood_that_holds_it():
     pool = init_pool(scene, np.ones(len(scene), bool), 2, 0.05, "sphere", np.random.default_rng(1), 0, 0,
                      crops=crops, crop_radii=radii)
     assert pool.radius.tolist() == [0.0, 0.0, 0.0, 0.12] and pool.take([3, 0]).radius.tolist() == [0.12, 0.0]
+    # with the scene's labels, the wide seed's neighbourhood beyond error_radius is its own component
+    pool = init_pool(scene, np.ones(len(scene), bool), 2, 0.05, "sphere", np.random.default_rng(1), 0, 0,
+                     crops=crops, crop_radii=radii, region_labels=support.component)
+    assert pool.region.tolist() == [-1, -1, -1, int(support.component[crops[1][0]])]
+    assert pool.take([3, 0]).region.tolist() == [pool.region[3], -1] and pool.region_labels is support.component
     # adoption allows the same reach: the wide wall, half held, is adopted only with seed_reach
     half = crops[1][scene.points[crops[1], 0] > 0.1]
     for reach, adopted in ((0.12, True), (0.0, False)):

@@ -181,7 +181,8 @@ class SolverConfig:
         Not in the authors' method (0: off; else at least `error_radius`), m: with
         `component_seeds`, a component that reaches farther than `error_radius` from its centroid
         but not farther than this also gets a seed, and that proposal's E-step neighbourhood has
-        this radius for as long as it lives; every other proposal keeps `error_radius`. The size
+        this radius for as long as it lives, though beyond `error_radius` it holds only the points
+        of that component; every other proposal keeps `error_radius`. The size
         test of `adopt_component_share` allows the same reach. A large object standing apart (an
         armchair) is otherwise cut off by the neighbourhood and gets no seed, while a radius this
         large for every proposal lets fits in piles take in their neighbours.

@@ -5,7 +5,8 @@ For proposal k with latent Θ_k (docs/method.md §3.7):
 - neighbourhood: the available scene points within ``error_radius`` of the centre t_k (a ball,
   or a vertical cylinder for ``init_crop='cylinder'``), found by one batched Open3D radius search;
   with ``neighbourhood_scale`` (not the authors'), within that many times the proposal's scale;
-  a component seed of a wider object has ``seed_reach`` instead (`Pool.radius`, not the authors');
+  a component seed of a wider object has ``seed_reach`` instead (`Pool.radius`, not the authors'),
+  but beyond ``error_radius`` only the points of its own component (`Pool.region`);
 - sdf = Ψ(p; Θ_k) (canonical units) and n_pred = ∇sdf/‖∇sdf‖, evaluated for all proposals in one
   packed decoder call (queries of every proposal share the large matmuls);
 - deg = angle between the scene normal and n_pred, in degrees (opposite normals give 180°);
@@ -173,6 +174,25 @@ def screened_sdf_and_grad(decoder, latent, x, nbr, cell: float, lipschitz: float
     return sdf, grad, len(first) + len(rows), seen
 
 
+def _own_region_beyond(scene: Scene, nbr, centers: np.ndarray, pool: Pool, cfg: SolverConfig):
+    """`nbr` with each limited row (`Pool.region` >= 0) keeping, beyond ``error_radius`` of its
+    centre, only the points of its region: a wide seed sees its own component in full, and of the
+    rest no more than any proposal sees, so in a pile it cannot take in the neighbours."""
+    owner = nbr.owner()
+    region = pool.region[owner]
+    limited = region >= 0
+    if not limited.any():
+        return nbr
+    cylinder = cfg.init_crop == "cylinder"
+    pts = scene.points[nbr.index[limited]].astype(np.float64)
+    ctr = centers[owner[limited]].astype(np.float64)
+    gap = (scene.flat(pts) - scene.flat(ctr)).astype(np.float64) if cylinder else pts - ctr
+    near = np.einsum("ij,ij->i", gap, gap) < cfg.error_radius ** 2
+    keep = np.ones(len(owner), bool)
+    keep[limited] = near | (pool.region_labels[nbr.index[limited]] == region[limited])
+    return Ragged.from_rows(owner[keep], nbr.index[keep], len(nbr))[0]
+
+
 def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: SolverConfig, step: int,
            unavailable: np.ndarray | None = None, *, last_step: int | None = None,
            weightless: np.ndarray | None = None, stats: dict | None = None) -> Pool:
@@ -203,6 +223,8 @@ def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: So
                            cfg.neighbourhood_scale * np.asarray(latent.scale, np.float64))
     nbr = scene.radius_search(np.asarray(latent.center), search,
                               cylinder=cfg.init_crop == "cylinder", exclude=exclude, radii=radii)
+    if search > cfg.error_radius and pool.region is not None and pool.region_labels is not None:
+        nbr = _own_region_beyond(scene, nbr, np.asarray(latent.center), pool, cfg)
     x = scene.points[nbr.index]
     limit = gradient_band(cfg, step, last_step)
     band = limit if cfg.gradient_band else None

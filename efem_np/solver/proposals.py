@@ -188,7 +188,7 @@ class Scene:
 # Pool fields with one value per support entry, and with one value per proposal: what `take` and
 # `concatenate` carry along (the latent and `extra` have their own rules).
 _PER_ENTRY = ("weight", "sdf", "deg")
-_PER_ROW = ("ids", "samples", "stationarity", "inliers", "radius")
+_PER_ROW = ("ids", "samples", "stationarity", "inliers", "radius", "region")
 
 
 @dataclass
@@ -219,6 +219,11 @@ class Pool:
     radius : (K,) float64 or None
         Each proposal's E-step neighbourhood radius where it differs from the config's
         ``error_radius`` (0: that radius; None: all of them); see ``seed_reach``.
+    region : (K,) int64 or None
+        For a proposal with a wider radius, the label in `region_labels` of the only points its
+        neighbourhood holds beyond ``error_radius`` (its seed's component); -1: no such limit.
+    region_labels : (N,) int64 or None
+        A label per scene point (the scene's connected components), one array for the whole pool.
     extra : dict of per-proposal arrays or lists
         Results of the rejection stage (pose, coverage, meshes).
     """
@@ -234,6 +239,8 @@ class Pool:
     stationarity: np.ndarray | None = None
     inliers: np.ndarray | None = None
     radius: np.ndarray | None = None
+    region: np.ndarray | None = None
+    region_labels: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
@@ -269,7 +276,7 @@ class Pool:
 
 def init_pool(scene: Scene, available: np.ndarray, count: int, radius: float, crop: str, rng,
               prior_index: int, first_id: int, anchors_from: np.ndarray | None = None, crops=(),
-              crop_radii=None) -> Pool:
+              crop_radii=None, region_labels=None) -> Pool:
     """`count` initial proposals (docs/method.md §3.4).
 
     Parameters
@@ -292,6 +299,10 @@ def init_pool(scene: Scene, available: np.ndarray, count: int, radius: float, cr
         (available) scene points (``component_seeds``).
     crop_radii : sequence of float, optional
         The E-step neighbourhood radius of each crop's proposal (0: the config's; `Pool.radius`).
+    region_labels : (N,) int, optional
+        The scene's component labels (`Pool.region_labels`). A crop with a wider radius holds one
+        component, and its proposal's neighbourhood holds nothing else beyond the config's radius
+        (`Pool.region`).
     """
     candidates = np.flatnonzero(available)
     if anchors_from is not None and np.any(available & anchors_from):
@@ -301,8 +312,13 @@ def init_pool(scene: Scene, available: np.ndarray, count: int, radius: float, cr
     anchors = candidates[rng.integers(0, len(candidates), count)] if count else np.zeros(0, np.int64)
     support = scene.radius_search(scene.points[anchors], radius, cylinder=crop == "cylinder", exclude=~available)
     neighbourhood = np.zeros(count + len(crops))
+    region = np.full(count + len(crops), -1, np.int64)
     if crop_radii is not None:
         neighbourhood[count:] = crop_radii
+        if region_labels is not None:
+            for j, (c, r) in enumerate(zip(crops, crop_radii)):
+                if r > 0 and len(c):
+                    region[count + j] = region_labels[c[0]]
     if len(crops):
         owner = np.concatenate([support.owner()] + [np.full(len(c), count + j, np.int64) for j, c in enumerate(crops)])
         index = np.concatenate([support.index] + [np.asarray(c, np.int64) for c in crops])
@@ -310,4 +326,5 @@ def init_pool(scene: Scene, available: np.ndarray, count: int, radius: float, cr
         support, _ = Ragged.from_rows(owner, index, count)
     return Pool(prior_index=prior_index, ids=np.arange(first_id, first_id + count, dtype=np.int64),
                 support=support, weight=np.ones(len(support.index), dtype=np.float64),
-                radius=neighbourhood)
+                radius=neighbourhood, region=region,
+                region_labels=None if region_labels is None else np.asarray(region_labels, np.int64))

@@ -356,7 +356,8 @@ def solve(points, normals, priors, configs, *, up=(0.0, 0.0, 1.0), seed=0, progr
                     crops, radii = (component_crops(scene, support, available, cfg) if enough and cfg.component_seeds
                                     else ([], []))
                     pools.append(init_pool(scene, available, count, cfg.init_radius, cfg.init_crop, rng, i, next_id,
-                                           anchors_from=anchors_from[i], crops=crops, crop_radii=radii))
+                                           anchors_from=anchors_from[i], crops=crops, crop_radii=radii,
+                                           region_labels=None if support is None else support.component))
                     next_id += len(pools[-1])
             log.debug("episode %d: %s initial proposals", episode, [len(p) for p in pools])
             notify("init", episode=episode, step=None, pools=list(pools))

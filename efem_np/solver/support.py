@@ -15,7 +15,8 @@ points, and small enough to sit inside the E-step neighbourhood of its centroid)
 whole component. A random crop of ``init_radius`` sees part of an object wider than the crop; a
 prior fitted to that part can shrink to nothing before EM grows it. With ``seed_reach``, a
 component up to that far from its centroid gets a seed too, whose E-step neighbourhood (only
-its own) is widened to hold it.
+its own) is widened to hold it: by that component's points alone, so that the seed sees no more
+of its neighbours than any proposal does.
 
 **Mask completion** grows each output mask, most confident instance first, over the points that
 are connected to it and lie within ``mask_completion`` (canonical units, times the instance's
