@@ -86,7 +86,7 @@ def test_a_wide_component_gets_a_seed_with_a_neighbourhood_that_holds_it():
     pool = init_pool(scene, np.ones(len(scene), bool), 2, 0.05, "sphere", np.random.default_rng(1), 0, 0,
                      crops=crops, crop_radii=radii)
     assert pool.radius.tolist() == [0.0, 0.0, 0.0, 0.12] and pool.take([3, 0]).radius.tolist() == [0.12, 0.0]
-    # with the scene's labels, the wide seed's neighbourhood beyond error_radius is its own component
+    # with the scene's labels, the wide seed's proposal is limited to its own component (Pool.region)
     pool = init_pool(scene, np.ones(len(scene), bool), 2, 0.05, "sphere", np.random.default_rng(1), 0, 0,
                      crops=crops, crop_radii=radii, region_labels=support.component)
     assert pool.region.tolist() == [-1, -1, -1, int(support.component[crops[1][0]])]
