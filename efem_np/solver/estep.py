@@ -190,7 +190,7 @@ def _own_region_beyond(scene: Scene, nbr, centers: np.ndarray, pool: Pool, cfg: 
     near = np.einsum("ij,ij->i", gap, gap) < cfg.error_radius ** 2
     keep = np.ones(len(owner), bool)
     keep[limited] = near | (pool.region_labels[nbr.index[limited]] == region[limited])
-    return Ragged.from_rows(owner[keep], nbr.index[keep], len(nbr))[0]
+    return Ragged(Ragged.offsets_for(owner[keep], len(nbr)), nbr.index[keep])   # a filter keeps the order
 
 
 def e_step(scene: Scene, prior, pool: Pool, latent, samples: np.ndarray, cfg: SolverConfig, step: int,
